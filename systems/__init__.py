@@ -1,0 +1,1 @@
+"""wbil.systems."""
