@@ -1,0 +1,253 @@
+"""Typed scenario files: what a simulation contains and how it runs.
+
+A scenario is a ``*.scenario.yaml`` file loaded into the ``Scenario``
+dataclass below with Drake's ``yaml_load_typed`` (the pattern of the
+``manipulation`` course's ``LoadScenario``). Built-in scenarios live in
+``diagrams/scenarios/`` and are addressed by name (``stand``); any other path
+is read as a file. Every field is documented where it is declared.
+
+Errors name the file and the offending field (``ScenarioError``).
+"""
+
+import dataclasses
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+from pydrake.common.yaml import yaml_load_typed
+from pydrake.multibody.plant import MultibodyPlantConfig
+
+SCENARIOS_DIR = Path(__file__).resolve().parent / "scenarios"
+SCENARIO_SUFFIX = ".scenario.yaml"
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be found or parsed; the message names file and field."""
+
+
+def _DefaultPlantConfig() -> MultibodyPlantConfig:
+    # Discrete SAP at 1 ms: stable stiff contact and implicit PD for 45 actuators.
+    return MultibodyPlantConfig(
+        time_step=0.001,
+        discrete_contact_approximation="sap",
+        contact_model="point",
+    )
+
+
+@dataclass
+class RobotConfig:
+    """The robot and its initial posture."""
+
+    # Initial pelvis height (m); the legs are bent so that the soles rest on z = 0.
+    pelvis_height: float = 1.0185
+    # Initial pelvis position in the world x, y (m) and yaw (deg).
+    pelvis_xy: list[float] = field(default_factory=lambda: [0.0, 0.0])
+    pelvis_yaw_deg: float = 0.0
+    # Joint angle overrides (rad) on top of the reset posture, by joint name.
+    initial_joint_positions: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class ObjectConfig:
+    """One task object and the randomization range of its pose."""
+
+    # Which object: box, trash_can or cloth (see diagrams/task_objects.py).
+    kind: str = ""
+    # Nominal position (m) of the object's base frame in the world.
+    xyz: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    # Nominal yaw (deg) about the world z axis.
+    yaw_deg: float = 0.0
+    # Half-widths of uniform randomization of x, y, z (m) and yaw (deg), drawn with the scenario seed.
+    xyz_range: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    yaw_range_deg: float = 0.0
+    # Object-specific options (for example {cloth: fem}); see task_objects.py.
+    options: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass
+class CameraConfig:
+    """The head RGB camera (RgbdSensor with the VTK render engine)."""
+
+    enabled: bool = True
+    width: int = 128
+    height: int = 96
+    # Vertical field of view (deg); 73.7 deg vertical is 90 deg horizontal at 4:3.
+    fov_y_deg: float = 73.74
+    # Image rate (Hz); images are held between renders.
+    rate_hz: float = 10.0
+    # VTK backend: "EGL" renders headless.
+    backend: str = "EGL"
+
+
+@dataclass
+class VisualizationConfig:
+    """Meshcat drawing options (used only when a Meshcat is given)."""
+
+    # Draw contact forces.
+    contact_forces: bool = True
+    # Meshcat publish period (s).
+    publish_period: float = 0.04
+
+
+@dataclass
+class ControllerConfig:
+    """Which controller drives the robot in ``wbil sim``."""
+
+    # "standing": joint PD to the initial posture plus static-balance feedforward.
+    kind: str = "standing"
+    # Feedforward update rate (Hz).
+    rate_hz: float = 200.0
+
+
+@dataclass
+class PushConfig:
+    """An optional impulse at the pelvis (world-frame force held for a duration)."""
+
+    start_s: float = 0.0
+    duration_s: float = 0.0
+    force: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+
+@dataclass
+class Scenario:
+    """Everything a simulation run needs, from one YAML file."""
+
+    # Short name, reported in results.
+    name: str = ""
+    # One line on what the scenario is for.
+    description: str = ""
+    # Seed for object-pose randomization (overridable from the command line).
+    seed: int = 0
+    # Default simulated duration (s) of `wbil sim`.
+    duration_s: float = 10.0
+    # Drake's MultibodyPlantConfig: time_step, discrete_contact_approximation, contact_model, ...
+    plant: MultibodyPlantConfig = field(default_factory=_DefaultPlantConfig)
+    # Ground friction coefficient.
+    ground_friction: float = 1.0
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    objects: list[ObjectConfig] = field(default_factory=list)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    visualization: VisualizationConfig = field(default_factory=VisualizationConfig)
+    pushes: list[PushConfig] = field(default_factory=list)
+
+
+OBJECT_KINDS = ("box", "trash_can", "cloth")
+CONTROLLER_KINDS = ("standing",)
+
+
+def BuiltinScenarioNames() -> list[str]:
+    return sorted(p.name[: -len(SCENARIO_SUFFIX)] for p in SCENARIOS_DIR.glob(f"*{SCENARIO_SUFFIX}"))
+
+
+def ResolveScenarioPath(name_or_path: str) -> Path:
+    """A built-in scenario name, or a path to a YAML file."""
+    candidate = SCENARIOS_DIR / f"{name_or_path}{SCENARIO_SUFFIX}"
+    if candidate.is_file():
+        return candidate
+    path = Path(name_or_path)
+    if path.suffix in (".yaml", ".yml") or path.exists():
+        if not path.is_file():
+            raise ScenarioError(f"{path}: no such scenario file")
+        return path
+    raise ScenarioError(
+        f"unknown scenario '{name_or_path}': not a file, and not one of the built-in scenarios {BuiltinScenarioNames()}"
+    )
+
+
+def _FieldsOf(schema) -> dict[str, object] | None:
+    """Field name -> type for a dataclass or a Drake config struct, else None."""
+    if dataclasses.is_dataclass(schema):
+        hints = typing.get_type_hints(schema)
+        return {f.name: hints[f.name] for f in dataclasses.fields(schema)}
+    fields = getattr(schema, "__fields__", None)
+    if fields is not None:
+        return {f.name: f.type for f in fields}
+    return None
+
+
+def _CheckFields(data, schema, where: str, problems: list[str]):
+    """Collects unknown fields with their dotted path, recursing through nested schemas."""
+    fields = _FieldsOf(schema)
+    if fields is None:
+        origin = typing.get_origin(schema)
+        args = typing.get_args(schema)
+        if origin is list and args and isinstance(data, list):
+            for i, item in enumerate(data):
+                _CheckFields(item, args[0], f"{where}[{i}]", problems)
+        elif origin is dict and len(args) == 2 and isinstance(data, dict):
+            for key, item in data.items():
+                _CheckFields(item, args[1], f"{where}.{key}", problems)
+        return
+    if not isinstance(data, dict):
+        problems.append(f"field '{where or '<top>'}' must be a mapping, got {type(data).__name__}")
+        return
+    for key, value in data.items():
+        path = f"{where}.{key}" if where else str(key)
+        if key not in fields:
+            problems.append(f"unknown field '{path}' (known: {', '.join(sorted(fields))})")
+        else:
+            _CheckFields(value, fields[key], path, problems)
+
+
+def _Validate(scenario: Scenario, source: str):
+    def fail(field_name, message):
+        raise ScenarioError(f"{source}: field '{field_name}': {message}")
+
+    if scenario.plant.time_step <= 0:
+        fail("plant.time_step", "must be positive (wbil simulates a discrete plant)")
+    if scenario.duration_s <= 0:
+        fail("duration_s", "must be positive")
+    for i, obj in enumerate(scenario.objects):
+        if obj.kind not in OBJECT_KINDS:
+            fail(f"objects[{i}].kind", f"'{obj.kind}' is not one of {list(OBJECT_KINDS)}")
+        for name in ("xyz", "xyz_range"):
+            if len(getattr(obj, name)) != 3:
+                fail(f"objects[{i}].{name}", "needs three numbers")
+    if len(scenario.robot.pelvis_xy) != 2:
+        fail("robot.pelvis_xy", "needs two numbers")
+    if scenario.controller.kind not in CONTROLLER_KINDS:
+        fail("controller.kind", f"'{scenario.controller.kind}' is not one of {list(CONTROLLER_KINDS)}")
+    if scenario.camera.enabled and (scenario.camera.width <= 0 or scenario.camera.height <= 0):
+        fail("camera.width", "image size must be positive")
+    if scenario.camera.rate_hz <= 0:
+        fail("camera.rate_hz", "must be positive")
+    for i, push in enumerate(scenario.pushes):
+        if len(push.force) != 3:
+            fail(f"pushes[{i}].force", "needs three numbers")
+
+
+def LoadScenarioFromString(text: str, source: str = "<string>") -> Scenario:
+    """Parses scenario YAML text; ``source`` names it in errors."""
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""
+        raise ScenarioError(f"{source}: malformed YAML{where}: {getattr(e, 'problem', e)}") from None
+    if data is None:
+        data = {}
+    problems: list[str] = []
+    _CheckFields(data, Scenario, "", problems)
+    if problems:
+        raise ScenarioError(f"{source}: " + "; ".join(problems))
+    try:
+        scenario = yaml_load_typed(schema=Scenario, data=text, defaults=Scenario())
+    except (RuntimeError, ValueError, TypeError) as e:
+        raise ScenarioError(f"{source}: {e}") from None
+    _Validate(scenario, source)
+    return scenario
+
+
+def LoadScenario(name_or_path: str) -> Scenario:
+    """Loads a built-in scenario by name or a scenario file by path."""
+    path = ResolveScenarioPath(name_or_path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise ScenarioError(f"{path}: {e.strerror}") from None
+    scenario = LoadScenarioFromString(text, source=str(path))
+    if not scenario.name:
+        scenario.name = path.name.removesuffix(SCENARIO_SUFFIX).removesuffix(".yaml")
+    return scenario
