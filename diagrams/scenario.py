@@ -46,6 +46,9 @@ class RobotConfig:
     pelvis_yaw_deg: float = 0.0
     # Joint angle overrides (rad) on top of the reset posture, by joint name.
     initial_joint_positions: dict[str, float] = field(default_factory=dict)
+    # Payloads (kg) welded at the hand frames, by side ("right", "left"): a held load
+    # without grasp dynamics (sensor calibration, load tests).
+    hand_payload_kg: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass
@@ -205,6 +208,11 @@ def _Validate(scenario: Scenario, source: str):
         for name in ("xyz", "xyz_range"):
             if len(getattr(obj, name)) != 3:
                 fail(f"objects[{i}].{name}", "needs three numbers")
+    for side, mass in scenario.robot.hand_payload_kg.items():
+        if side not in ("right", "left"):
+            fail(f"robot.hand_payload_kg.{side}", "sides are 'right' and 'left'")
+        if not mass > 0:
+            fail(f"robot.hand_payload_kg.{side}", "must be a positive mass in kg")
     if len(scenario.robot.pelvis_xy) != 2:
         fail("robot.pelvis_xy", "needs two numbers")
     if scenario.controller.kind not in CONTROLLER_KINDS:

@@ -49,11 +49,13 @@ from pydrake.geometry import (
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.meshcat import ContactVisualizer, ContactVisualizerParams
 from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, MultibodyPlant
+from pydrake.multibody.tree import SpatialInertia
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ZeroOrderHold
 from pydrake.systems.sensors import Accelerometer, CameraInfo, Gyroscope, ImageRgba8U, RgbdSensor
 from wbil.diagrams.scenario import ObjectConfig, Scenario
 from wbil.models.jaxon import (
+    END_EFFECTOR_FRAMES,
     FORCE_SENSORS,
     HEAD_CAMERA_FRAME,
     IMU_FRAME,
@@ -112,6 +114,17 @@ def _AddGround(plant: MultibodyPlant, friction: float):
         "ground_visual",
         np.array([0.55, 0.55, 0.5, 1.0]),
     )
+
+
+def _AddHandPayload(plant: MultibodyPlant, robot, side: str, mass: float):
+    """A solid 0.1 m cube of ``mass`` welded with its center 5 cm below the hand frame."""
+    frame = plant.GetFrameByName(END_EFFECTOR_FRAMES[f"{side}_hand"], robot)
+    body = plant.AddRigidBody(f"{side}_hand_payload", robot, SpatialInertia.SolidBoxWithMass(mass, 0.1, 0.1, 0.1))
+    plant.RegisterVisualGeometry(
+        body, RigidTransform(), Box(0.1, 0.1, 0.1), f"{side}_hand_payload", [0.9, 0.5, 0.1, 1.0]
+    )
+    plant.WeldFrames(frame, body.body_frame(), RigidTransform([0.0, 0.0, -0.05]))
+    return body
 
 
 def _AddObject(plant: MultibodyPlant, config: ObjectConfig, X_WObject: RigidTransform):
@@ -173,6 +186,8 @@ def MakeStation(
     robot = AddJaxon(plant)
     plant.RenameModelInstance(robot, ROBOT_MODEL_NAME)
     _AddGround(plant, scenario.ground_friction)
+    for side, mass in scenario.robot.hand_payload_kg.items():
+        _AddHandPayload(plant, robot, side, mass)
 
     rng = np.random.default_rng(scenario.seed if seed is None else seed)
     placements = []

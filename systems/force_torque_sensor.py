@@ -37,19 +37,17 @@ class ForceTorqueSensor(LeafSystem):
         plant: the simulation plant (finalized).
         weld_joint_name: the sensor's weld joint.
         model: the robot's model instance.
-        noise_std: optional white noise (N and Nm) added to each reading, seeded.
-        seed: seed of that noise.
     """
 
-    def __init__(self, plant: MultibodyPlant, weld_joint_name: str, model=None, noise_std: float = 0.0, seed: int = 0):
+    def __init__(self, plant: MultibodyPlant, weld_joint_name: str, model=None):
         super().__init__()
         joint = plant.GetJointByName(weld_joint_name) if model is None else plant.GetJointByName(weld_joint_name, model)
         X_CJc = joint.frame_on_child().GetFixedPoseInBodyFrame()
-        if not X_CJc.IsNearlyIdentity(1e-12):
-            raise ValueError(f"sensor joint {weld_joint_name}: its child frame must be the child body's frame")
+        if joint.type_name() != "weld" or not X_CJc.IsNearlyIdentity(1e-12):
+            raise ValueError(
+                f"sensor joint {weld_joint_name}: must be a weld joint whose child frame is the child body's frame"
+            )
         self._joint_index = int(joint.index())
-        self._noise_std = float(noise_std)
-        self._rng = np.random.default_rng(seed)
         self._reaction_forces_port = self.DeclareAbstractInputPort(
             name="reaction_forces", model_value=AbstractValue.Make([SpatialForce()])
         )
@@ -59,6 +57,4 @@ class ForceTorqueSensor(LeafSystem):
         forces = self._reaction_forces_port.Eval(context)
         F_CJc_Jc = forces[self._joint_index]
         wrench = -np.concatenate([F_CJc_Jc.translational(), F_CJc_Jc.rotational()])
-        if self._noise_std > 0:
-            wrench = wrench + self._rng.normal(0.0, self._noise_std, 6)
         output.SetFromVector(wrench)

@@ -287,7 +287,8 @@ def MakeJaxon() -> RobotBuilder:
         b.joint(Joint(f"{prefix}_FT_SENSOR_WELD", "fixed", last, foot))
         side_name = "Right" if side == "right" else "Left"
         b.frame(f"{side_name}AnkleFT", last, (0.0, 0.0, ANKLE_SENSOR_Z))
-        b.frame(f"{side_name}Foot", last, (0.0, 0.0, -FOOT_TIP_BELOW_ANKLE_ROLL))
+        # End effectors hang on the sensed side so that what they carry is measured.
+        b.frame(f"{side_name}Foot", foot, (0.0, 0.0, -FOOT_TIP_BELOW_ANKLE_ROLL - ANKLE_SENSOR_Z))
 
     chest = CHEST_GAINS
     specs = [
@@ -367,7 +368,7 @@ def MakeJaxon() -> RobotBuilder:
         wrist, wrist_xyz = _Limb(b, prefix, chest_top, chest_xyz, specs, "arm")
         side_name = "Right" if side == "right" else "Left"
         b.frame(f"{side_name}WristFT", wrist, (0.0, 0.0, WRIST_SENSOR_Z))
-        b.frame(f"{side_name}Hand", wrist, (0.0, 0.0, -HAND_TIP_BELOW_WRIST_PITCH))
+        b.frame(f"{side_name}Hand", f"{prefix}_HAND", (0.0, 0.0, -HAND_TIP_BELOW_WRIST_PITCH - WRIST_SENSOR_Z))
         hands.append((side, prefix, wrist, Add(wrist_xyz, (0.0, 0.0, WRIST_SENSOR_Z))))
     # Hand joints come after all 33 body joints (wbil's joint order).
     for hand in hands:
@@ -482,7 +483,7 @@ def _FilterGroups(b):
 
 
 def _Fmt(values):
-    return " ".join(f"{v:.9g}" for v in values)
+    return " ".join(f"{v:.15g}" for v in values)
 
 
 def _Geometry(shape):

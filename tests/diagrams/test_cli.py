@@ -1,0 +1,35 @@
+import json
+import subprocess
+import sys
+
+WBIL = [sys.executable, "-m", "wbil.diagrams.cli"]
+
+
+def _Run(*args):
+    return subprocess.run([*WBIL, *args], capture_output=True, text=True, timeout=300)
+
+
+def test_sim_json_reports_metrics():
+    result = _Run("sim", "--duration", "0.3", "--json")
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    for key in ("scenario", "duration_s", "real_time_factor", "fell", "pelvis_height_min_m"):
+        assert key in report
+    assert report["scenario"] == "stand"
+    assert report["fell"] is False
+    assert report["duration_s"] == 0.3
+    assert report["pelvis_height_min_m"] > 1.0
+
+
+def test_bad_input_is_a_clear_error_without_traceback(tmp_path):
+    bad = tmp_path / "bad.scenario.yaml"
+    bad.write_text("name: x\nrobot: {pelvis_heigth: 1}\n")
+    for args, expected in (
+        (("sim", "--scenario", "nope"), "unknown scenario 'nope'"),
+        (("sim", "--scenario", str(bad)), f"{bad}: unknown field 'robot.pelvis_heigth'"),
+        (("sim", "--duration", "-1"), "--duration must be a positive"),
+    ):
+        result = _Run(*args)
+        assert result.returncode == 2, result
+        assert expected in result.stderr
+        assert "Traceback" not in result.stderr

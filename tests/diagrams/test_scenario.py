@@ -1,0 +1,50 @@
+import pytest
+from wbil.diagrams.scenario import (
+    BuiltinScenarioNames,
+    LoadScenario,
+    LoadScenarioFromString,
+    ScenarioError,
+)
+
+
+def test_builtin_scenarios_load():
+    names = BuiltinScenarioNames()
+    assert "stand" in names
+    for name in names:
+        scenario = LoadScenario(name)
+        assert scenario.name == name
+        assert scenario.plant.time_step > 0
+
+
+def test_defaults():
+    scenario = LoadScenarioFromString("name: x")
+    assert scenario.plant.time_step == 0.001
+    assert scenario.plant.discrete_contact_approximation == "sap"
+    assert scenario.camera.width == 128 and scenario.camera.height == 96
+
+
+def test_unknown_field_names_file_and_path():
+    with pytest.raises(ScenarioError, match=r"my\.yaml: unknown field 'robot\.pelvis_heigth'"):
+        LoadScenarioFromString("robot: {pelvis_heigth: 1.0}", source="my.yaml")
+    with pytest.raises(ScenarioError, match=r"objects\[0\]\.colour"):
+        LoadScenarioFromString("objects: [{kind: box, colour: red}]", source="my.yaml")
+    with pytest.raises(ScenarioError, match=r"plant\.time_stepp"):
+        LoadScenarioFromString("plant: {time_stepp: 0.1}", source="my.yaml")
+
+
+def test_malformed_yaml_and_bad_values():
+    with pytest.raises(ScenarioError, match="my.yaml: malformed YAML .line 1"):
+        LoadScenarioFromString("name: [x", source="my.yaml")
+    with pytest.raises(ScenarioError, match="my.yaml: .*could not convert"):
+        LoadScenarioFromString("duration_s: abc", source="my.yaml")
+    with pytest.raises(ScenarioError, match=r"objects\[0\]\.kind"):
+        LoadScenarioFromString("objects: [{kind: piano}]", source="my.yaml")
+    with pytest.raises(ScenarioError, match="time_step"):
+        LoadScenarioFromString("plant: {time_step: 0}", source="my.yaml")
+
+
+def test_unknown_name_lists_builtins(tmp_path):
+    with pytest.raises(ScenarioError, match="unknown scenario 'nope'.*stand"):
+        LoadScenario("nope")
+    with pytest.raises(ScenarioError, match="no such scenario file"):
+        LoadScenario(str(tmp_path / "missing.yaml"))

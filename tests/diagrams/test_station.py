@@ -1,0 +1,94 @@
+"""Station physics: force sensors against weights, IMU, encoders, standing."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from wbil.diagrams.scenario import LoadScenarioFromString
+from wbil.diagrams.simulate import MakeSimDiagram
+from wbil.models.jaxon import FOOT_BODIES, HAND_BODIES
+
+G = 9.81
+
+
+def _Settle(scenario_text, seconds=1.0):
+    scenario = LoadScenarioFromString(scenario_text)
+    diagram, info = MakeSimDiagram(scenario)
+    simulator = Simulator(diagram)
+    simulator.AdvanceTo(seconds)
+    root = simulator.get_context()
+    station = diagram.GetSubsystemByName("station")
+    return root, info, station, station.GetMyContextFromRoot(root)
+
+
+@pytest.fixture(scope="module")
+def standing():
+    return _Settle("name: t\ncamera: {enabled: false}\n", seconds=1.0)
+
+
+def test_ankle_sensors_carry_the_weight_above_them(standing):
+    root, info, station, context = standing
+    plant, robot = info.plant, info.robot
+    plant_context = plant.GetMyContextFromRoot(root)
+    soles = sum(plant.GetBodyByName(name, robot).default_mass() for name in FOOT_BODIES.values())
+    above = plant.CalcTotalMass(plant_context, [robot]) - soles
+    total_fz = 0.0
+    for side, body in (("right", "RLEG_FOOT"), ("left", "LLEG_FOOT")):
+        wrench = station.GetOutputPort(f"{side}_ankle_wrench_measured").Eval(context)
+        R_WS = plant.EvalBodyPoseInWorld(plant_context, plant.GetBodyByName(body, robot)).rotation()
+        total_fz += (R_WS @ wrench[:3])[2]
+        assert wrench[2] > 0.3 * above * G  # each foot carries a share
+    assert total_fz == pytest.approx(above * G, rel=0.01)
+
+
+def test_imu_and_encoders(standing):
+    root, info, station, context = standing
+    acceleration = station.GetOutputPort("imu_acceleration_measured").Eval(context)
+    # The accelerometer reads the waist's acceleration minus gravity, in the waist frame;
+    # standing, that is about +g up.
+    plant = info.plant
+    plant_context = plant.GetMyContextFromRoot(root)
+    R_WB = plant.EvalBodyPoseInWorld(plant_context, info.joints.pelvis).rotation()
+    accelerations = plant.get_body_spatial_accelerations_output_port().Eval(plant_context)
+    a_W = accelerations[int(info.joints.pelvis.index())].translational()
+    np.testing.assert_allclose(acceleration, R_WB.inverse() @ (a_W - [0, 0, -G]), atol=1e-6)
+    assert acceleration[2] == pytest.approx(G, rel=0.01)
+    w_W = plant.EvalBodySpatialVelocityInWorld(plant_context, info.joints.pelvis).rotational()
+    gyro = station.GetOutputPort("imu_angular_velocity_measured").Eval(context)
+    np.testing.assert_allclose(gyro, R_WB.inverse() @ w_W, atol=1e-9)
+    assert np.linalg.norm(gyro) < 0.02  # standing nearly still
+    q = station.GetOutputPort("q_measured").Eval(context)
+    q0 = info.joints.JointPositions(info.q_initial)
+    np.testing.assert_allclose(q, q0, atol=2e-3)
+
+
+def test_wrist_sensor_weighs_a_known_hanging_mass():
+    readings = {}
+    for load in (0.0, 5.0):
+        text = "name: t\ncamera: {enabled: false}\n"
+        if load:
+            text += f"robot: {{hand_payload_kg: {{right: {load}}}}}\n"
+        root, info, station, context = _Settle(text, seconds=0.5)
+        plant, robot = info.plant, info.robot
+        plant_context = plant.GetMyContextFromRoot(root)
+        wrench = station.GetOutputPort("right_wrist_wrench_measured").Eval(context)
+        R_WS = plant.EvalBodyPoseInWorld(plant_context, plant.GetBodyByName(HAND_BODIES["right"], robot)).rotation()
+        readings[load] = (R_WS @ wrench[:3])[2]
+        hand_mass = sum(
+            plant.get_body(b).default_mass()
+            for b in plant.GetBodyIndices(robot)
+            if plant.get_body(b)
+            .name()
+            .startswith(("RARM_HAND", "RARM_INDEX", "RARM_MIDDLE", "RARM_THUMB", "RARM_LOCK"))
+            or plant.get_body(b).name() == "right_hand_payload"
+        )
+        # The sensor is pulled down by everything below it (hand, fingers, payload).
+        assert readings[load] == pytest.approx(-hand_mass * G, rel=0.01)
+    assert readings[0.0] - readings[5.0] == pytest.approx(5.0 * G, rel=0.01)
+
+
+def test_stands_still():
+    root, info, station, context = _Settle("name: t\ncamera: {enabled: false}\n", seconds=2.0)
+    plant = info.plant
+    p = plant.EvalBodyPoseInWorld(plant.GetMyContextFromRoot(root), info.joints.pelvis).translation()
+    p0 = info.q_initial[info.joints.floating_q][4:]
+    assert np.linalg.norm(p - p0) < 0.005
