@@ -99,8 +99,8 @@ class ControllerConfig:
 
     # "standing": joint PD to the initial posture plus static-balance feedforward.
     kind: str = "standing"
-    # Feedforward update rate (Hz).
-    rate_hz: float = 200.0
+    # Feedforward update rate (Hz); standing statics change slowly.
+    rate_hz: float = 50.0
 
 
 @dataclass

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.multibody.tree import JacobianWrtVariable
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import LeafSystem
 from wbil.models.jaxon import END_EFFECTOR_FRAMES, MakeControllerPlant, RobotJoints
 
 
@@ -15,7 +15,7 @@ class StandingControllerParams:
     """Args of StandingController."""
 
     # Feedforward update period (s); the torque is held between updates.
-    period: float = 0.005
+    period: float = 0.02
     # Weight of contact moments relative to forces when the load is shared by the feet.
     moment_weight: float = 10.0
 
@@ -69,9 +69,11 @@ class StandingController(LeafSystem):
         nu = self._plant.num_actuators()
 
         self._state_port = self.DeclareVectorInputPort(name="state", size=nx)
+        # The posture is state, published by a state output port: no Python call per plant step.
+        self._x_desired_index = self.DeclareDiscreteState(self._x_desired)
         self._tau_index = self.DeclareDiscreteState(nu)
         self._wrench_index = self.DeclareDiscreteState(12)
-        self.DeclareVectorOutputPort(name="desired_state", size=2 * nu, calc=self._CalcDesiredState)
+        self.DeclareStateOutputPort("desired_state", self._x_desired_index)
         self.DeclareStateOutputPort("actuation", self._tau_index)
         self.DeclareStateOutputPort("contact_wrenches", self._wrench_index)
         self.DeclarePeriodicDiscreteUpdateEvent(
@@ -115,6 +117,3 @@ class StandingController(LeafSystem):
         u, F = self.StaticFeedforward(x)
         discrete_state.set_value(self._tau_index, u)
         discrete_state.set_value(self._wrench_index, F)
-
-    def _CalcDesiredState(self, context, output: BasicVector):
-        output.SetFromVector(self._x_desired)

@@ -75,7 +75,7 @@ def ResetPosture(pelvis_height: float = RESET_PELVIS_HEIGHT) -> dict[str, float]
         q[f"{leg}_JOINT2"] = -bend
         q[f"{leg}_JOINT3"] = 2 * bend
         q[f"{leg}_JOINT4"] = -bend
-    q["HEAD_JOINT1"] = math.radians(30.0)
+    q["HEAD_JOINT1"] = math.radians(35.0)
     for arm, sign in (("RARM", 1.0), ("LARM", -1.0)):
         q[f"{arm}_JOINT1"] = math.radians(10.0)
         q[f"{arm}_JOINT2"] = sign * math.radians(-20.0)
