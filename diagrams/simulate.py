@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import sys
 import time
-from dataclasses import dataclass
 
 import numpy as np
 from pydrake.geometry import Meshcat
@@ -18,7 +17,7 @@ from wbil.systems.standing_controller import StandingController, StandingControl
 
 # A fall: the pelvis below this height (m), or a robot link other than a sole on the ground.
 FALL_PELVIS_HEIGHT = 0.55
-MONITOR_PERIOD = 0.01
+MONITOR_PERIOD = 0.02
 
 
 def MakeSimDiagram(
@@ -42,32 +41,37 @@ def MakeSimDiagram(
     return diagram, info
 
 
-@dataclass
 class FallMonitor:
-    """Detects a fall from the simulation state: pelvis too low or a non-sole link on the ground."""
+    """Detects a fall from the simulation state: the pelvis too low, or a robot
+    link other than a sole touching the ground (a geometry query, no contact solve).
 
-    info: StationInfo
+    Args:
+        info: the station's StationInfo.
+        inspector: the station scene graph's SceneGraphInspector.
+    """
 
-    def __post_init__(self):
-        plant, robot = self.info.plant, self.info.robot
-        self._feet = {plant.GetBodyByName(name, robot).index() for name in FOOT_BODIES.values()}
-        self._robot_bodies = set(plant.GetBodyIndices(robot))
-        self._world = plant.world_body().index()
+    def __init__(self, info: StationInfo, inspector):
+        plant, robot = info.plant, info.robot
+        self._plant = plant
+        feet = {plant.GetBodyByName(name, robot).index() for name in FOOT_BODIES.values()}
+        self._watched = {}
+        for body_index in plant.GetBodyIndices(robot):
+            if body_index not in feet:
+                for geometry_id in plant.GetCollisionGeometriesForBody(plant.get_body(body_index)):
+                    self._watched[geometry_id] = plant.get_body(body_index).name()
+        self._ground = set(plant.GetCollisionGeometriesForBody(plant.world_body()))
 
-    def GroundContacts(self, contact_results) -> list[str]:
+    def GroundContacts(self, query_object) -> list[str]:
         """Names of robot bodies other than the soles that touch the ground."""
-        plant = self.info.plant
         names = []
-        for i in range(contact_results.num_point_pair_contacts()):
-            pair = contact_results.point_pair_contact_info(i)
-            a, b = pair.bodyA_index(), pair.bodyB_index()
-            for body, other in ((a, b), (b, a)):
-                if other == self._world and body in self._robot_bodies and body not in self._feet:
-                    names.append(plant.get_body(body).name())
+        for pair in query_object.ComputePointPairPenetration():
+            for mine, other in ((pair.id_A, pair.id_B), (pair.id_B, pair.id_A)):
+                if mine in self._watched and other in self._ground:
+                    names.append(self._watched[mine])
         return names
 
-    def Fell(self, pelvis_height: float, contact_results) -> bool:
-        return pelvis_height < FALL_PELVIS_HEIGHT or bool(self.GroundContacts(contact_results))
+    def Fell(self, pelvis_height: float, query_object) -> bool:
+        return pelvis_height < FALL_PELVIS_HEIGHT or bool(self.GroundContacts(query_object))
 
 
 def RunSimulation(
@@ -86,7 +90,8 @@ def RunSimulation(
     station = diagram.GetSubsystemByName("station")
     station_context = station.GetMyContextFromRoot(context)
     plant_context = plant.GetMyContextFromRoot(context)
-    monitor = FallMonitor(info)
+    query_port = station.GetOutputPort("query_object")
+    monitor = FallMonitor(info, query_port.Eval(station_context).inspector())
     simulator = Simulator(diagram, context)
     simulator.Initialize()
     if meshcat is not None and html_path:
@@ -111,10 +116,10 @@ def RunSimulation(
         height = plant.EvalBodyPoseInWorld(plant_context, pelvis).translation()[2]
         heights.append(height)
         if not fell:
-            contacts = station.GetOutputPort("contact_results").Eval(station_context)
-            if monitor.Fell(height, contacts):
+            query = query_port.Eval(station_context)
+            if monitor.Fell(height, query):
                 fell, fall_time = True, t
-                names = monitor.GroundContacts(contacts)
+                names = monitor.GroundContacts(query)
                 fall_reason = f"{', '.join(names)} on the ground" if names else "pelvis too low"
         if bar is not None:
             bar.n = round(t, 3)

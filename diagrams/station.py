@@ -45,6 +45,7 @@ from pydrake.geometry import (
     ProximityProperties,
     RenderCameraCore,
     RenderEngineVtkParams,
+    SceneGraph,
 )
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.meshcat import ContactVisualizer, ContactVisualizerParams
@@ -52,6 +53,7 @@ from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, Multibod
 from pydrake.multibody.tree import SpatialInertia
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ZeroOrderHold
+from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 from pydrake.systems.sensors import Accelerometer, CameraInfo, Gyroscope, ImageRgba8U, RgbdSensor
 from wbil.diagrams.scenario import ObjectConfig, Scenario
 from wbil.models.jaxon import (
@@ -110,7 +112,7 @@ def _AddGround(plant: MultibodyPlant, friction: float):
     plant.RegisterVisualGeometry(
         plant.world_body(),
         RigidTransform([0.0, 0.0, -0.005]),
-        Box(8.0, 8.0, 0.01),
+        Box(20.0, 20.0, 0.01),
         "ground_visual",
         np.array([0.55, 0.55, 0.5, 1.0]),
     )
@@ -145,21 +147,51 @@ def _AddObject(plant: MultibodyPlant, config: ObjectConfig, X_WObject: RigidTran
     raise ValueError(f"unknown object kind {config.kind}")
 
 
-def _AddCamera(builder, scene_graph, plant: MultibodyPlant, robot, scenario: Scenario):
+def _PopulatePlant(plant: MultibodyPlant, scenario: Scenario, poses: list[RigidTransform]):
+    """Adds the robot, its payloads, the ground and the scenario's objects (at ``poses``)."""
+    robot = AddJaxon(plant)
+    plant.RenameModelInstance(robot, ROBOT_MODEL_NAME)
+    _AddGround(plant, scenario.ground_friction)
+    for side, mass in scenario.robot.hand_payload_kg.items():
+        _AddHandPayload(plant, robot, side, mass)
+    handles = [_AddObject(plant, config, X) for config, X in zip(scenario.objects, poses, strict=True)]
+    return robot, handles
+
+
+def _AddCamera(builder, plant: MultibodyPlant, robot, scenario: Scenario, poses):
+    """The head camera on its own render scene.
+
+    A SceneGraph with a renderer updates the renderer's poses on every pose
+    update, that is every plant step. The camera therefore renders a second
+    SceneGraph that holds a copy of the scene (a never-stepped plant with the
+    same models, posed from the simulation's positions by
+    MultibodyPositionToGeometryPose), evaluated only when the camera samples.
+    """
     config = scenario.camera
-    if not scene_graph.HasRenderer(RENDERER_NAME):
-        scene_graph.AddRenderer(RENDERER_NAME, MakeRenderEngineVtk(RenderEngineVtkParams(backend=config.backend)))
-    frame = plant.GetFrameByName(HEAD_CAMERA_FRAME, robot)
-    body = frame.body()
+    render_scene_graph = builder.AddNamedSystem("camera_scene_graph", SceneGraph())
+    render_scene_graph.AddRenderer(RENDERER_NAME, MakeRenderEngineVtk(RenderEngineVtkParams(backend=config.backend)))
+    render_plant = MultibodyPlant(scenario.plant.time_step)
+    render_plant.RegisterAsSourceForSceneGraph(render_scene_graph)
+    render_robot, _ = _PopulatePlant(render_plant, scenario, poses)
+    render_plant.Finalize()
+    if render_plant.num_positions() != plant.num_positions():
+        raise RuntimeError("the camera's scene copy differs from the simulated scene")
+    to_pose = builder.AddNamedSystem(
+        "camera_scene_poses", MultibodyPositionToGeometryPose(render_plant, input_multibody_state=True)
+    )
+    builder.Connect(plant.get_state_output_port(), to_pose.get_input_port())
+    builder.Connect(to_pose.get_output_port(), render_scene_graph.get_source_pose_port(render_plant.get_source_id()))
+
+    frame = render_plant.GetFrameByName(HEAD_CAMERA_FRAME, render_robot)
     X_BC = frame.GetFixedPoseInBodyFrame()
     info = CameraInfo(config.width, config.height, math.radians(config.fov_y_deg))
     core = RenderCameraCore(RENDERER_NAME, info, ClippingRange(0.02, 10.0), RigidTransform())
     color = ColorRenderCamera(core, show_window=False)
     depth = DepthRenderCamera(core, DepthRange(0.05, 9.5))
     camera = builder.AddNamedSystem(
-        "head_camera", RgbdSensor(plant.GetBodyFrameIdOrThrow(body.index()), X_BC, color, depth)
+        "head_camera", RgbdSensor(render_plant.GetBodyFrameIdOrThrow(frame.body().index()), X_BC, color, depth)
     )
-    builder.Connect(scene_graph.get_query_output_port(), camera.query_object_input_port())
+    builder.Connect(render_scene_graph.get_query_output_port(), camera.query_object_input_port())
     # Sample only the color image at the camera rate (RgbdSensorDiscrete would also
     # render depth and hold every image type each period).
     hold = builder.AddNamedSystem(
@@ -167,7 +199,7 @@ def _AddCamera(builder, scene_graph, plant: MultibodyPlant, robot, scenario: Sce
         ZeroOrderHold(1.0 / config.rate_hz, AbstractValue.Make(ImageRgba8U(config.width, config.height))),
     )
     builder.Connect(camera.color_image_output_port(), hold.get_input_port())
-    return hold
+    return hold, render_plant
 
 
 def MakeStation(
@@ -183,17 +215,13 @@ def MakeStation(
     plant, scene_graph = AddMultibodyPlant(scenario.plant, builder)
     plant.set_name("plant")
     scene_graph.set_name("scene_graph")
-    robot = AddJaxon(plant)
-    plant.RenameModelInstance(robot, ROBOT_MODEL_NAME)
-    _AddGround(plant, scenario.ground_friction)
-    for side, mass in scenario.robot.hand_payload_kg.items():
-        _AddHandPayload(plant, robot, side, mass)
-
     rng = np.random.default_rng(scenario.seed if seed is None else seed)
-    placements = []
-    for config in scenario.objects:
-        X_WObject = SampleObjectPose(config, rng)
-        placements.append(ObjectPlacement(config.kind, X_WObject, _AddObject(plant, config, X_WObject)))
+    poses = [SampleObjectPose(config, rng) for config in scenario.objects]
+    robot, handles = _PopulatePlant(plant, scenario, poses)
+    placements = [
+        ObjectPlacement(config.kind, X, handle)
+        for config, X, handle in zip(scenario.objects, poses, handles, strict=True)
+    ]
     plant.Finalize()
 
     joints = RobotJoints(plant, robot)
@@ -234,7 +262,7 @@ def MakeStation(
         plant.get_body_spatial_accelerations_output_port(), accelerometer.get_body_accelerations_input_port()
     )
     if scenario.camera.enabled:
-        camera = _AddCamera(builder, scene_graph, plant, robot, scenario)
+        camera, _ = _AddCamera(builder, plant, robot, scenario, poses)
         builder.ExportOutput(camera.get_output_port(), "head_camera_rgb_image")
 
     if meshcat is not None:
@@ -274,18 +302,3 @@ def _ModelPositionIndices(plant: MultibodyPlant, model) -> np.ndarray:
 def InitialJointPositions(info: StationInfo) -> np.ndarray:
     """The initial joint angles (wbil joint order)."""
     return info.joints.JointPositions(info.q_initial)
-
-
-def NonFootRobotGeometries(plant: MultibodyPlant, robot, scene_graph_inspector) -> set:
-    """Proximity geometries of the robot that must never touch the ground (all but the soles)."""
-    from wbil.models.jaxon import FOOT_BODIES
-
-    foot_bodies = {plant.GetBodyByName(name, robot).index() for name in FOOT_BODIES.values()}
-    ids = set()
-    for body_index in plant.GetBodyIndices(robot):
-        if body_index in foot_bodies:
-            continue
-        for geometry_id in plant.GetCollisionGeometriesForBody(plant.get_body(body_index)):
-            if scene_graph_inspector.GetProximityProperties(geometry_id) is not None:
-                ids.add(geometry_id)
-    return ids

@@ -6,5 +6,9 @@ plant:
   time_step: 0.001
   discrete_contact_approximation: sap
   contact_model: point
+  # The standing controller reads no force sensors, so the plant need not sample
+  # its reaction forces and accelerations every step (they are computed on demand).
+  use_sampled_output_ports: false
 camera:
-  enabled: true
+  # Nothing to look at here; the task scenarios turn the head camera on (10 Hz).
+  enabled: false

@@ -92,3 +92,68 @@ def test_stands_still():
     p = plant.EvalBodyPoseInWorld(plant.GetMyContextFromRoot(root), info.joints.pelvis).translation()
     p0 = info.q_initial[info.joints.floating_q][4:]
     assert np.linalg.norm(p - p0) < 0.005
+
+
+def test_head_camera_sees_the_task_objects():
+    from pydrake.math import RigidTransform
+    from wbil.diagrams.scenario import LoadScenario
+
+    diagram, info = MakeSimDiagram(LoadScenario("box_lift"))
+    simulator = Simulator(diagram)
+    simulator.AdvanceTo(0.15)
+    root = simulator.get_context()
+    station = diagram.GetSubsystemByName("station")
+    port = station.GetOutputPort("head_camera_rgb_image")
+
+    def image():
+        return np.array(port.Eval(station.GetMyContextFromRoot(root)).data[..., :3], dtype=float)
+
+    before = image()
+    assert before.shape == (96, 128, 3)
+    assert before.std() > 10.0  # not a uniform picture
+    plant = info.plant
+    box = plant.GetBodyByName("box")
+    # Put the box on the floor, out of the way; the next camera sample must differ where the box was.
+    plant.SetFreeBodyPose(plant.GetMyMutableContextFromRoot(root), box, RigidTransform([0.4, 1.5, 0.151]))
+    simulator.AdvanceTo(0.35)
+    after = image()
+    changed = np.abs(after - before).max(axis=2) > 30
+    assert changed.mean() > 0.02, "moving the box changed too few pixels"
+    # The box is brown: its pixels are redder than the grey floor that replaces them.
+    assert (before[..., 0] - before[..., 2])[changed].mean() > (after[..., 0] - after[..., 2])[changed].mean() + 20
+
+
+def test_box_handles_collide_with_the_robot_hand():
+    from pydrake.math import RigidTransform
+
+    from wbil.diagrams.scenario import LoadScenario
+    from wbil.diagrams.station import MakeStation
+    from wbil.diagrams.task_objects import BOX_HANDLE_OFFSET, BOX_MASS
+
+    station, info = MakeStation(LoadScenario("box_lift"))
+    context = station.CreateDefaultContext()
+    plant = info.plant
+    plant_context = plant.GetMyMutableContextFromRoot(context)
+    box = plant.GetBodyByName("box")
+    assert plant.CalcTotalMass(plant_context, [box.model_instance()]) == pytest.approx(16.0)
+    assert BOX_MASS == 16.0
+    # Put the box's -y handle bar through the right hand's palm.
+    palm = plant.GetBodyByName(HAND_BODIES["right"], info.robot)
+    p_palm = plant.EvalBodyPoseInWorld(plant_context, palm) @ np.array([0.0, 0.0, -0.06])
+    x, y, z = BOX_HANDLE_OFFSET
+    plant.SetFreeBodyPose(plant_context, box, RigidTransform(p_palm - np.array([x, -y, z])))
+    query = station.GetOutputPort("query_object").Eval(station.GetMyContextFromRoot(context))
+    inspector = query.inspector()
+    hand_frames = {
+        plant.GetBodyFrameIdOrThrow(b)
+        for b in plant.GetBodyIndices(info.robot)
+        if plant.get_body(b).name().startswith(("RARM_HAND", "RARM_INDEX", "RARM_MIDDLE", "RARM_THUMB"))
+    }
+    box_frame = plant.GetBodyFrameIdOrThrow(box.index())
+    touching = set()
+    for pair in query.ComputePointPairPenetration():
+        frames = {inspector.GetFrameId(pair.id_A), inspector.GetFrameId(pair.id_B)}
+        if box_frame in frames and frames & hand_frames:
+            box_geometry = pair.id_A if inspector.GetFrameId(pair.id_A) == box_frame else pair.id_B
+            touching.add(inspector.GetName(box_geometry))
+    assert any("handle" in name for name in touching), touching

@@ -1,0 +1,17 @@
+# The cloth scene: a table with a cube on it, covered by a cloth of rigid plates.
+name: cloth
+description: table with a cube covered by a cloth (6x6 rigid plates; options.cloth fem for FEM).
+duration_s: 5.0
+plant:
+  time_step: 0.001
+  discrete_contact_approximation: sap
+  contact_model: point
+robot:
+  # Look down at the workspace (the head pitch limit is 40 deg).
+  initial_joint_positions: {HEAD_JOINT1: 0.69}
+objects:
+  - kind: cloth
+    # Table footprint center on the floor.
+    xyz: [0.55, 0.0, 0.0]
+    xyz_range: [0.02, 0.03, 0.0]
+    options: {cloth: plates, grid: "6"}

@@ -1,0 +1,13 @@
+# The pedal-bin scene: the pedal points at the robot, in front of its left foot.
+name: trash_can
+description: pedal trash can in front of the left foot (the robot stands).
+duration_s: 5.0
+robot:
+  # Look down at the workspace (the head pitch limit is 40 deg).
+  initial_joint_positions: {HEAD_JOINT1: 0.69}
+objects:
+  - kind: trash_can
+    # Footprint center of the can; its pedal sticks out toward -x.
+    xyz: [0.55, 0.1, 0.0]
+    xyz_range: [0.03, 0.02, 0.0]
+    yaw_range_deg: 5.0
