@@ -125,7 +125,6 @@ def test_head_camera_sees_the_task_objects():
 
 def test_box_handles_collide_with_the_robot_hand():
     from pydrake.math import RigidTransform
-
     from wbil.diagrams.scenario import LoadScenario
     from wbil.diagrams.station import MakeStation
     from wbil.diagrams.task_objects import BOX_HANDLE_OFFSET, BOX_MASS
