@@ -61,18 +61,36 @@ def test_imu_and_encoders(standing):
     np.testing.assert_allclose(q, q0, atol=2e-3)
 
 
+def _AverageWorldForce(text, sensor, body_name, settle=1.0, window=1.0):
+    """The sensor's force in world coordinates, averaged over ``window`` seconds after
+    ``settle`` seconds (the standing robot sways by a millimetre at a few hertz)."""
+    scenario = LoadScenarioFromString(text)
+    diagram, info = MakeSimDiagram(scenario)
+    simulator = Simulator(diagram)
+    root = simulator.get_context()
+    station = diagram.GetSubsystemByName("station")
+    context = station.GetMyContextFromRoot(root)
+    plant = info.plant
+    plant_context = plant.GetMyContextFromRoot(root)
+    simulator.AdvanceTo(settle)
+    samples = []
+    for k in range(1, 101):
+        simulator.AdvanceTo(settle + window * k / 100)
+        wrench = station.GetOutputPort(f"{sensor}_wrench_measured").Eval(context)
+        R_WS = plant.EvalBodyPoseInWorld(plant_context, plant.GetBodyByName(body_name, info.robot)).rotation()
+        samples.append(R_WS @ wrench[:3])
+    return np.mean(samples, axis=0), info, root
+
+
 def test_wrist_sensor_weighs_a_known_hanging_mass():
     readings = {}
     for load in (0.0, 5.0):
         text = "name: t\ncamera: {enabled: false}\n"
         if load:
             text += f"robot: {{hand_payload_kg: {{right: {load}}}}}\n"
-        root, info, station, context = _Settle(text, seconds=0.5)
+        force, info, root = _AverageWorldForce(text, "right_wrist", HAND_BODIES["right"])
+        readings[load] = force[2]
         plant, robot = info.plant, info.robot
-        plant_context = plant.GetMyContextFromRoot(root)
-        wrench = station.GetOutputPort("right_wrist_wrench_measured").Eval(context)
-        R_WS = plant.EvalBodyPoseInWorld(plant_context, plant.GetBodyByName(HAND_BODIES["right"], robot)).rotation()
-        readings[load] = (R_WS @ wrench[:3])[2]
         hand_mass = sum(
             plant.get_body(b).default_mass()
             for b in plant.GetBodyIndices(robot)
