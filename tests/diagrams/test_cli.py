@@ -33,3 +33,12 @@ def test_bad_input_is_a_clear_error_without_traceback(tmp_path):
         assert result.returncode == 2, result
         assert expected in result.stderr
         assert "Traceback" not in result.stderr
+
+
+def test_sim_writes_a_static_html_replay(tmp_path):
+    html = tmp_path / "run.html"
+    result = _Run("sim", "--duration", "0.1", "--html", str(html), "--json")
+    assert result.returncode == 0, result.stderr
+    text = html.read_text()
+    assert "<html" in text.lower() and "meshcat" in text.lower()
+    assert len(text) > 100_000  # the recorded animation and the robot's geometry
