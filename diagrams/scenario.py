@@ -98,9 +98,15 @@ class ControllerConfig:
     """Which controller drives the robot in ``wbil sim``."""
 
     # "standing": joint PD to the initial posture plus static-balance feedforward.
+    # "wbc": a scripted joint command through the FootStepCommander and the WholeBodyController.
     kind: str = "standing"
-    # Feedforward update rate (Hz); standing statics change slowly.
+    # Feedforward update rate (Hz) of the standing controller; standing statics change slowly.
     rate_hz: float = 50.0
+    # The scripted joint command for "wbc": hold, squat, hold_load, one_leg, bad_command.
+    script: str = "hold"
+    # Rates (Hz) of the WholeBodyController and the FootStepCommander.
+    wbc_rate_hz: float = 500.0
+    foot_step_rate_hz: float = 30.0
 
 
 @dataclass
@@ -137,7 +143,7 @@ class Scenario:
 
 
 OBJECT_KINDS = ("box", "trash_can", "cloth")
-CONTROLLER_KINDS = ("standing",)
+CONTROLLER_KINDS = ("standing", "wbc")
 
 
 def BuiltinScenarioNames() -> list[str]:
@@ -217,6 +223,10 @@ def _Validate(scenario: Scenario, source: str):
         fail("robot.pelvis_xy", "needs two numbers")
     if scenario.controller.kind not in CONTROLLER_KINDS:
         fail("controller.kind", f"'{scenario.controller.kind}' is not one of {list(CONTROLLER_KINDS)}")
+    from wbil.systems.scripted_joint_command import SCRIPTS
+
+    if scenario.controller.script not in SCRIPTS:
+        fail("controller.script", f"'{scenario.controller.script}' is not one of {list(SCRIPTS)}")
     if scenario.camera.enabled and (scenario.camera.width <= 0 or scenario.camera.height <= 0):
         fail("camera.width", "image size must be positive")
     if scenario.camera.rate_hz <= 0:

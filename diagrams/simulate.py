@@ -12,26 +12,74 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from wbil.diagrams.scenario import Scenario
 from wbil.diagrams.station import InitialJointPositions, MakeStation, StationInfo
 from wbil.models.jaxon import FOOT_BODIES
+from wbil.systems.foot_step_commander import FootStepCommander, FootStepCommanderParams
 from wbil.systems.scheduled_push import ScheduledPush
+from wbil.systems.scripted_joint_command import ScriptedJointCommand
 from wbil.systems.standing_controller import StandingController, StandingControllerParams
+from wbil.systems.whole_body_controller import WholeBodyController, WholeBodyControllerParams
 
 # A fall: the pelvis below this height (m), or a robot link other than a sole on the ground.
 FALL_PELVIS_HEIGHT = 0.55
 MONITOR_PERIOD = 0.02
 
 
+def AddBalanceController(
+    builder: DiagramBuilder, station: Diagram, info: StationInfo, scenario: Scenario, command_port
+):
+    """FootStepCommander + WholeBodyController between a joint command and the station.
+
+    Returns (foot_step_commander, whole_body_controller)."""
+    config = scenario.controller
+    q0 = InitialJointPositions(info)
+    x0 = np.concatenate(
+        [
+            info.plant.GetPositionsFromArray(info.robot, info.q_initial),
+            np.zeros(info.joints.num_model_velocities),
+        ]
+    )
+    fsc = builder.AddNamedSystem(
+        "foot_step_commander",
+        FootStepCommander(FootStepCommanderParams(period=1.0 / config.foot_step_rate_hz), q_initial=q0),
+    )
+    wbc = builder.AddNamedSystem(
+        "whole_body_controller",
+        WholeBodyController(q0, x0, WholeBodyControllerParams(period=1.0 / config.wbc_rate_hz)),
+    )
+    builder.Connect(command_port, fsc.GetInputPort("q_command"))
+    builder.Connect(command_port, wbc.GetInputPort("q_command"))
+    builder.Connect(fsc.GetOutputPort("contact_mode"), wbc.GetInputPort("contact_mode"))
+    builder.Connect(station.GetOutputPort("state"), wbc.GetInputPort("state"))
+    for sensor in ("left_ankle", "right_ankle", "left_wrist", "right_wrist"):
+        name = f"{sensor}_wrench_measured"
+        builder.Connect(station.GetOutputPort(name), wbc.GetInputPort(name))
+    builder.Connect(wbc.GetOutputPort("desired_state"), station.GetInputPort("desired_state"))
+    builder.Connect(wbc.GetOutputPort("actuation"), station.GetInputPort("actuation"))
+    return fsc, wbc
+
+
 def MakeSimDiagram(
     scenario: Scenario, meshcat: Meshcat | None = None, seed: int | None = None
 ) -> tuple[Diagram, StationInfo]:
-    """Station + StandingController (+ scheduled pushes), named "sim"."""
+    """Station + a controller (+ scheduled pushes), named "sim".
+
+    ``controller.kind``: "standing" (StandingController) or "wbc" (a
+    ScriptedJointCommand through FootStepCommander and WholeBodyController)."""
     builder = DiagramBuilder()
     station, info = MakeStation(scenario, meshcat=meshcat, seed=seed)
     builder.AddNamedSystem("station", station)
-    params = StandingControllerParams(period=1.0 / scenario.controller.rate_hz)
-    controller = builder.AddNamedSystem("standing_controller", StandingController(InitialJointPositions(info), params))
-    builder.Connect(station.GetOutputPort("state"), controller.GetInputPort("state"))
-    builder.Connect(controller.GetOutputPort("desired_state"), station.GetInputPort("desired_state"))
-    builder.Connect(controller.GetOutputPort("actuation"), station.GetInputPort("actuation"))
+    if scenario.controller.kind == "wbc":
+        command = builder.AddNamedSystem(
+            "joint_command", ScriptedJointCommand(scenario.controller.script, InitialJointPositions(info))
+        )
+        AddBalanceController(builder, station, info, scenario, command.get_output_port())
+    else:
+        params = StandingControllerParams(period=1.0 / scenario.controller.rate_hz)
+        controller = builder.AddNamedSystem(
+            "standing_controller", StandingController(InitialJointPositions(info), params)
+        )
+        builder.Connect(station.GetOutputPort("state"), controller.GetInputPort("state"))
+        builder.Connect(controller.GetOutputPort("desired_state"), station.GetInputPort("desired_state"))
+        builder.Connect(controller.GetOutputPort("actuation"), station.GetInputPort("actuation"))
     if scenario.pushes:
         pushes = [(p.start_s, p.duration_s, p.force) for p in scenario.pushes]
         push = builder.AddNamedSystem("push", ScheduledPush(info.joints.pelvis.index(), pushes))

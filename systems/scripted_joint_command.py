@@ -1,0 +1,120 @@
+"""Scripted whole-body joint commands for balance scenarios (squat, load, one leg)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+from wbil.models.jaxon import JOINT_NAMES, RESET_PELVIS_HEIGHT, ResetPosture
+
+SCRIPTS = ("hold", "squat", "hold_load", "one_leg", "bad_command")
+_THIGH = 0.38
+
+
+def _MinimumJerk(s: float) -> float:
+    s = min(max(s, 0.0), 1.0)
+    return s * s * s * (10 - 15 * s + 6 * s * s)
+
+
+def _Ramp(t: float, start: float, duration: float) -> float:
+    return _MinimumJerk((t - start) / duration)
+
+
+@dataclass
+class ScriptParams:
+    """Timing and sizes of the scripts (s, m)."""
+
+    # squat: pelvis down by `squat_depth` over `move_time`, held `hold_time`, back up.
+    squat_depth: float = 0.25
+    move_time: float = 3.0
+    hold_time: float = 1.0
+    # one_leg: left foot raised by `lift_height`, held `lift_hold_time`.
+    lift_height: float = 0.10
+    lift_time: float = 2.0
+    lift_hold_time: float = 10.0
+    # Start of the motion (s).
+    start_time: float = 1.0
+    # bad_command: NaN commands between these times (s).
+    bad_window: tuple = (1.0, 1.5)
+
+
+class ScriptedJointCommand(LeafSystem):
+    """A whole-body joint command q(t) (wbil joint order) from a named script.
+
+    Scripts: ``hold`` (the initial posture), ``squat`` (knees bend, pelvis down
+    ``squat_depth`` and back), ``hold_load`` (arms forward, hands about 0.4 m in
+    front of the pelvis), ``one_leg`` (left foot raised ``lift_height``, held,
+    lowered), ``bad_command`` (non-finite values in a time window, to test the
+    controller's rejection).
+
+    .. pydrake_system::
+
+        name: ScriptedJointCommand
+        output_ports:
+        - q_command
+
+    Args:
+        script: one of SCRIPTS.
+        q_initial: the initial posture (wbil joint order).
+        params: ScriptParams.
+    """
+
+    def __init__(self, script: str, q_initial: np.ndarray, params: ScriptParams | None = None):
+        super().__init__()
+        if script not in SCRIPTS:
+            raise ValueError(f"unknown command script '{script}' (known: {', '.join(SCRIPTS)})")
+        self._script = script
+        self._params = params or ScriptParams()
+        self._q0 = np.asarray(q_initial, dtype=float).copy()
+        self._index = {name: i for i, name in enumerate(JOINT_NAMES)}
+        self.DeclareVectorOutputPort(name="q_command", size=len(JOINT_NAMES), calc=self._Calc)
+
+    def Duration(self) -> float:
+        """How long the script takes, including a settling second at the end."""
+        p = self._params
+        if self._script == "squat":
+            return p.start_time + 2 * p.move_time + p.hold_time + 1.0
+        if self._script == "one_leg":
+            return p.start_time + 2 * p.lift_time + p.lift_hold_time + 2.0
+        return p.start_time + 3.0
+
+    def CommandAt(self, t: float) -> np.ndarray:
+        p = self._params
+        q = self._q0.copy()
+        if self._script == "squat":
+            down = _Ramp(t, p.start_time, p.move_time) - _Ramp(t, p.start_time + p.move_time + p.hold_time, p.move_time)
+            legs = ResetPosture(RESET_PELVIS_HEIGHT - p.squat_depth * down)
+            for name, value in legs.items():
+                if "LEG" in name:
+                    q[self._index[name]] = value
+        elif self._script == "hold_load":
+            a = _Ramp(t, p.start_time, 2.0)
+            for arm, sign in (("RARM", 1.0), ("LARM", -1.0)):
+                target = {
+                    f"{arm}_JOINT1": 0.1,
+                    f"{arm}_JOINT2": sign * math.radians(-20.0),
+                    f"{arm}_JOINT3": sign * 0.4,
+                    f"{arm}_JOINT4": -1.3,
+                }
+                for name, value in target.items():
+                    i = self._index[name]
+                    q[i] = (1 - a) * self._q0[i] + a * value
+        elif self._script == "one_leg":
+            up = _Ramp(t, p.start_time, p.lift_time) - _Ramp(
+                t, p.start_time + p.lift_time + p.lift_hold_time, p.lift_time
+            )
+            # Sagittal two-link IK: the ankle rises by `up * lift_height`, the sole stays level.
+            i2, i3, i4 = (self._index[f"LLEG_JOINT{k}"] for k in (2, 3, 4))
+            bend0 = -self._q0[i2]
+            length = 2 * _THIGH * math.cos(bend0) - up * p.lift_height
+            bend = math.acos(min(1.0, length / (2 * _THIGH)))
+            q[i2], q[i3], q[i4] = -bend, 2 * bend, -bend
+        elif self._script == "bad_command":
+            if p.bad_window[0] <= t < p.bad_window[1]:
+                q[:] = np.nan
+        return q
+
+    def _Calc(self, context, output: BasicVector):
+        output.SetFromVector(self.CommandAt(context.get_time()))

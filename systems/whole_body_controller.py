@@ -1,0 +1,707 @@
+r"""The Whole Body Controller: balance, contact forces and gravity compensation.
+
+The paper's WBC takes the whole-body joint command (q_hfpg), the IMU, the force
+sensors and the encoders, and
+
+1. updates the hands' exerted-force targets from the wrist sensors,
+2. overwrites the COM position from the exerted force and the current feet,
+3. holds the links in contact with the environment in place,
+4. computes the feet's target forces and outputs joint torques
+   (PD on the joint angles + J^T f + gravity compensation),
+
+and, on a foot switch from the Foot Step Commander, moves the COM over the
+stance foot before the swing foot leaves the ground (and back after it lands).
+
+Here each tick (500 Hz):
+
+- **Command safety.** A non-finite or mis-sized command is rejected (the last
+  good one is held and ``status.command_rejected`` says so); joint targets are
+  clamped to the position limits (with a margin) and rate-limited to the
+  velocity limits.
+- **Hand forces** (item 1): ``f_env = R_WS f_S + m_hand g`` (the sensor reads the
+  hand's own weight plus what the environment does to the hand), low-passed.
+- **COM overwrite** (item 2): with :math:`M = \sum_h (p_h - p_0) \times f_h` the
+  hands' moment about the nominal ZMP :math:`p_0`, static balance needs
+  :math:`c_x = p_{0x} - M_y / (m g)`, :math:`c_y = p_{0y} + M_x / (m g)`:
+  holding a load in front moves the COM back.
+- **Stabilizer** (DCM feedback in the spirit of auto_stabilizer, our own code):
+  :math:`\xi = c + \dot c / \omega`, :math:`\omega = \sqrt{g / z_c}`. The COM
+  target is :math:`c^* = c_0 + c_{load} + c_{int} - k_\xi (\xi - \xi_{ref})`,
+  where :math:`c_{int}` integrates the measured ZMP error (model errors, unknown
+  loads). Moving the COM target against the DCM error moves the ZMP toward the
+  DCM through the stiff joint servos.
+- **Support links held** (item 3): a one-step Gauss-Newton inverse kinematics of
+  the floating base and both legs puts the support feet at their held world
+  poses, the COM at :math:`c^*`, the pelvis upright at the commanded height over
+  the feet, and a swinging foot at its commanded pose relative to the stance
+  foot. The upper body follows the command.
+- **Contact forces and torques** (item 4): a QP (MathematicalProgram, OSQP)
+  distributes the wrench that balances gravity and the hand forces over the
+  support feet, with friction-pyramid and centre-of-pressure limits; the joint
+  feedforward is :math:`u = -B^T(\tau_g + J_{feet}^T F + J_{hands}^T F_{hands})`.
+  The actuators' implicit PD tracks the joint targets.
+- **Support changes:** double -> shift COM over the stance foot (minimum-jerk,
+  ``com_shift_time``) -> release the swing foot when its ankle sensor reads less
+  than ``release_force`` -> single support -> (command level again) landing ->
+  touch-down when the ankle sensor reads more than ``touchdown_force`` -> shift
+  the COM back to the middle -> double.
+
+Sensors and ground truth: joint angles and rates are the encoders'; hand and
+foot wrenches and the ZMP are the force/torque sensors'; the floating base's pose
+and velocity come from the simulator's state, where a real robot would run an
+IMU + leg-odometry estimator (the IMU ports are not used yet).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.solvers import MathematicalProgram, OsqpSolver, SolverOptions
+from pydrake.systems.framework import LeafSystem
+from wbil.models.jaxon import (
+    END_EFFECTOR_FRAMES,
+    HAND_BODIES,
+    PELVIS_BODY,
+    MakeControllerPlant,
+    RobotJoints,
+)
+from wbil.systems.messages import DOUBLE_SUPPORT, LEFT_SUPPORT, ContactMode, WbcStatus
+from wbil.systems.support_polygon import (
+    SOLE_X,
+    SOLE_Y,
+    ClampIntoPolygon,
+    SoleCenter,
+    SupportPolygon,
+    ZmpFromFootWrenches,
+)
+
+G = 9.81
+SIDES = ("left", "right")
+# The ankle sensor sits 0.0175 m above the foot frame (jaxon_facts: -0.0825 vs -0.10).
+ANKLE_SENSOR_ABOVE_FOOT = 0.0175
+
+
+@dataclass
+class WholeBodyControllerParams:
+    """Args of WholeBodyController."""
+
+    period: float = 0.002
+    # DCM feedback gain k_xi (dimensionless) and its COM correction limit (m).
+    dcm_gain: float = 0.7
+    velocity_time_constant: float = 0.01
+    dcm_correction_limit: float = 0.08
+    # ZMP-error integral gain (1/s) and limit (m).
+    zmp_integral_gain: float = 0.1
+    zmp_integral_limit: float = 0.06
+    # Keep the COM target this far inside the support polygon (m).
+    com_margin: float = 0.02
+    # Where the COM rests relative to the support polygon's centre (m, x forward): the
+    # reset posture's COM is 2.7 cm ahead of the sole centres, which keeps it still.
+    com_offset_x: float = 0.027
+    # Speed limit of the static COM target (m/s).
+    com_speed_limit: float = 0.15
+    # Low-pass time constant of the hand force estimate (s) and the limit of the COM overwrite (m).
+    hand_force_time_constant: float = 0.2
+    hand_force_deadband: float = 15.0
+    load_offset_limit: float = 0.12
+    # Support changes.
+    com_shift_time: float = 1.0
+    release_force: float = 40.0
+    touchdown_force: float = 25.0
+    swing_blend_time: float = 0.4
+    # Contact QP: friction, minimum normal force (N), yaw-torque coefficient (m).
+    friction: float = 0.6
+    min_normal_force: float = 10.0
+    yaw_torque_coefficient: float = 0.02
+    # Joint limit margin (rad).
+    joint_limit_margin: float = 0.01
+    # IK weights.
+    foot_weight: float = 100.0
+    com_weight: float = 30.0
+    pelvis_weight: float = 10.0
+    ik_damping: float = 1e-4
+    # Fall: pelvis below this height (m) or tilted more than this (rad).
+    fall_height: float = 0.55
+    fall_tilt: float = 0.7
+
+
+@dataclass
+class _WbcState:
+    q_command: np.ndarray
+    q_target: np.ndarray
+    ik_q: np.ndarray
+    X_WFoot_held: list
+    phase: str = "double"
+    stance: str = ""
+    phase_start: float = 0.0
+    com_from: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    com_to: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    swing_from: RigidTransform | None = None
+    zmp_integral: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    hand_forces: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))
+    # The rate-limited static COM target and the last COM target given to the IK (xy).
+    com_static: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    com_command: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    com_velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    status: WbcStatus = field(default_factory=WbcStatus)
+
+
+def _MinimumJerk(s: float) -> float:
+    s = min(max(s, 0.0), 1.0)
+    return s * s * s * (10 - 15 * s + 6 * s * s)
+
+
+def _RotationError(R_target: RotationMatrix, R: RotationMatrix) -> np.ndarray:
+    """Axis-angle vector of R_target R^T (world frame)."""
+    aa = (R_target @ R.inverse()).ToAngleAxis()
+    return aa.axis() * aa.angle()
+
+
+def _YawOnly(R: RotationMatrix) -> RotationMatrix:
+    x = R.matrix()[:, 0]
+    return RotationMatrix.MakeZRotation(math.atan2(x[1], x[0]))
+
+
+def _LevelPose(X: RigidTransform, z: float) -> RigidTransform:
+    """The pose flattened onto the ground plane z (yaw kept)."""
+    p = X.translation().copy()
+    p[2] = z
+    return RigidTransform(_YawOnly(X.rotation()), p)
+
+
+class WholeBodyController(LeafSystem):
+    """Balances the robot while it executes a whole-body joint command (see module doc).
+
+    .. pydrake_system::
+
+        name: WholeBodyController
+        input_ports:
+        - q_command
+        - contact_mode
+        - state
+        - left_ankle_wrench_measured
+        - right_ankle_wrench_measured
+        - left_wrist_wrench_measured
+        - right_wrist_wrench_measured
+        output_ports:
+        - desired_state
+        - actuation
+        - p_WCom_estimated
+        - p_WZmp_measured
+        - support_state
+        - fell
+        - status
+
+    Args:
+        q_initial: initial joint command (wbil joint order, 45).
+        x_initial: initial robot state [q; v] (robot model layout) to latch the feet.
+        params: WholeBodyControllerParams.
+    """
+
+    def __init__(self, q_initial: np.ndarray, x_initial: np.ndarray, params: WholeBodyControllerParams | None = None):
+        super().__init__()
+        self._params = params or WholeBodyControllerParams()
+        plant, model = MakeControllerPlant()
+        self._plant = plant
+        self._joints = RobotJoints(plant, model)
+        self._measured = plant.CreateDefaultContext()
+        self._ik = plant.CreateDefaultContext()
+        self._W = plant.world_frame()
+        self._pelvis = plant.GetBodyByName(PELVIS_BODY, model)
+        self._feet = [plant.GetFrameByName(END_EFFECTOR_FRAMES[f"{s}_foot"], model) for s in SIDES]
+        self._hands = [plant.GetFrameByName(END_EFFECTOR_FRAMES[f"{s}_hand"], model) for s in SIDES]
+        self._B = plant.MakeActuationMatrix()
+        self._mass = plant.CalcTotalMass(self._measured)
+        self._hand_mass = []
+        for side in SIDES:
+            hand = plant.GetBodyByName(HAND_BODIES[side], model)
+            below = [hand] + [
+                plant.get_body(b)
+                for b in plant.GetBodyIndices(model)
+                if plant.get_body(b).name().startswith(HAND_BODIES[side].split("_")[0])
+                and any(k in plant.get_body(b).name() for k in ("INDEX", "MIDDLE", "THUMB", "LOCK"))
+            ]
+            self._hand_mass.append(sum(b.default_mass() for b in below))
+        nq, nv = plant.num_positions(), plant.num_velocities()
+        j = self._joints
+        n = j.num_joints
+        self._leg_joints = np.array([j.index(name) for name in j.names if "LEG" in name])
+        self._ik_columns = np.concatenate(
+            [np.arange(j.floating_v.start, j.floating_v.stop), j.v_index[self._leg_joints]]
+        )
+        # Body joints keep a margin from their limits for the balance corrections; the
+        # fingers may use their whole range (they rest at a limit).
+        margin = np.where(np.arange(n) < j.num_body_joints, self._params.joint_limit_margin, 0.0)
+        self._lower = j.lower + margin
+        self._upper = j.upper - margin
+        self._max_step = j.velocity_limit * self._params.period
+
+        q_initial = np.clip(np.asarray(q_initial, dtype=float), self._lower, self._upper)
+        x_initial = np.asarray(x_initial, dtype=float)
+        plant.SetPositionsAndVelocities(self._measured, x_initial)
+        feet = [_LevelPose(f.CalcPoseInWorld(self._measured), 0.0) for f in self._feet]
+        for k, foot in enumerate(feet):
+            p = foot.translation().copy()
+            p[2] = self._feet[k].CalcPoseInWorld(self._measured).translation()[2]
+            feet[k] = RigidTransform(foot.rotation(), p)
+        initial = _WbcState(
+            q_command=q_initial.copy(),
+            q_target=q_initial.copy(),
+            ik_q=x_initial[:nq].copy(),
+            X_WFoot_held=feet,
+        )
+        initial.status.p_WCom = plant.CalcCenterOfMassPositionInWorld(self._measured)
+        initial.com_static = initial.status.p_WCom[:2].copy()
+        initial.com_command = initial.status.p_WCom[:2].copy()
+        self._state_index = self.DeclareAbstractState(AbstractValue.Make(initial))
+        self._x_desired_index = self.DeclareDiscreteState(np.concatenate([q_initial, np.zeros(n)]))
+        self._u_index = self.DeclareDiscreteState(n)
+        # [p_WCom (3), p_WZmp (3), support left/right (2), fell (1)]
+        self._estimates_index = self.DeclareDiscreteState(9)
+
+        self._q_command_port = self.DeclareVectorInputPort(name="q_command", size=n)
+        self._contact_mode_port = self.DeclareAbstractInputPort(
+            name="contact_mode", model_value=AbstractValue.Make(ContactMode())
+        )
+        self._state_port = self.DeclareVectorInputPort(name="state", size=nq + nv)
+        self._ankle_ports = [self.DeclareVectorInputPort(name=f"{s}_ankle_wrench_measured", size=6) for s in SIDES]
+        self._wrist_ports = [self.DeclareVectorInputPort(name=f"{s}_wrist_wrench_measured", size=6) for s in SIDES]
+        self.DeclareStateOutputPort("desired_state", self._x_desired_index)
+        self.DeclareStateOutputPort("actuation", self._u_index)
+        self.DeclareVectorOutputPort("p_WCom_estimated", 3, self._CalcCom, {self.xd_ticket()})
+        self.DeclareVectorOutputPort("p_WZmp_measured", 3, self._CalcZmp, {self.xd_ticket()})
+        self.DeclareVectorOutputPort("support_state", 2, self._CalcSupport, {self.xd_ticket()})
+        self.DeclareVectorOutputPort("fell", 1, self._CalcFell, {self.xd_ticket()})
+        self.DeclareAbstractOutputPort(
+            "status",
+            alloc=lambda: AbstractValue.Make(WbcStatus()),
+            calc=self._CalcStatus,
+            prerequisites_of_calc={self.abstract_state_ticket(self._state_index)},
+        )
+        self._BuildContactQp()
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period_sec=self._params.period, offset_sec=0.0, update=self._Update)
+
+    # ------------------------------------------------------------------ outputs
+    def _CalcCom(self, context, output):
+        output.SetFromVector(context.get_discrete_state(self._estimates_index).value()[0:3])
+
+    def _CalcZmp(self, context, output):
+        output.SetFromVector(context.get_discrete_state(self._estimates_index).value()[3:6])
+
+    def _CalcSupport(self, context, output):
+        output.SetFromVector(context.get_discrete_state(self._estimates_index).value()[6:8])
+
+    def _CalcFell(self, context, output):
+        output.SetFromVector(context.get_discrete_state(self._estimates_index).value()[8:9])
+
+    def _CalcStatus(self, context, output):
+        output.set_value(context.get_abstract_state(self._state_index).get_value().status)
+
+    @property
+    def joints(self) -> RobotJoints:
+        return self._joints
+
+    @property
+    def params(self) -> WholeBodyControllerParams:
+        return self._params
+
+    # ------------------------------------------------------------- contact QP
+    def _BuildContactQp(self):
+        r"""min sum_i |F_i - F_nom,i|^2_W + w_eq |A F - b|^2 with per-foot friction/CoP limits.
+
+        Per foot, in its own frame (f, tau = R^T [f_W, tau_W] at the foot frame):
+        f_z >= f_min, |f_x|, |f_y| <= mu f_z, x_min f_z <= -tau_y <= x_max f_z,
+        y_min f_z <= tau_x <= y_max f_z, |tau_z| <= c f_z. The rows are written in
+        the local frame and rotated into the world by ``_UpdateQp`` each tick.
+        """
+        p = self._params
+        prog = MathematicalProgram()
+        self._F = prog.NewContinuousVariables(12, "F")
+        self._qp_cost = prog.AddQuadraticCost(np.eye(12), np.zeros(12), self._F)
+        # Local rows acting on [tau; f] (foot frame).
+        rows = []
+        mu, c = p.friction, p.yaw_torque_coefficient
+        # Variables order [tx, ty, tz, fx, fy, fz]
+        rows.append([0, 0, 0, 1, 0, -mu])
+        rows.append([0, 0, 0, -1, 0, -mu])
+        rows.append([0, 0, 0, 0, 1, -mu])
+        rows.append([0, 0, 0, 0, -1, -mu])
+        rows.append([0, -1, 0, 0, 0, -SOLE_X[1]])  # -tau_y <= x_max f_z
+        rows.append([0, 1, 0, 0, 0, SOLE_X[0]])  # x_min f_z <= -tau_y
+        rows.append([1, 0, 0, 0, 0, -SOLE_Y[1]])  # tau_x <= y_max f_z
+        rows.append([-1, 0, 0, 0, 0, SOLE_Y[0]])  # y_min f_z <= tau_x
+        rows.append([0, 0, 1, 0, 0, -c])
+        rows.append([0, 0, -1, 0, 0, -c])
+        rows.append([0, 0, 0, 0, 0, -1])  # -f_z <= -f_min
+        self._local_rows = np.array(rows, dtype=float)
+        self._qp_limits = []
+        for _foot in range(2):
+            A = np.zeros((len(rows), 12))
+            binding = prog.AddLinearConstraint(A, -np.inf * np.ones(len(rows)), np.zeros(len(rows)), self._F)
+            self._qp_limits.append(binding)
+        self._qp = prog
+        self._qp_solver = OsqpSolver()
+        self._qp_options = SolverOptions()
+        self._qp_options.SetOption(OsqpSolver.id(), "eps_abs", 1e-6)
+        self._qp_options.SetOption(OsqpSolver.id(), "eps_rel", 1e-6)
+        self._qp_options.SetOption(OsqpSolver.id(), "verbose", 0)
+        self._qp_options.SetOption(OsqpSolver.id(), "polishing", 0)
+
+    def _SolveContactQp(self, A, b, feet_poses, supports, F_nominal):
+        p = self._params
+        w_eq = 1e3
+        # Scale: forces are hundreds of newtons, torques tens of Nm; weight moments more.
+        weight = np.tile(np.r_[np.full(3, 10.0), np.ones(3)], 2)
+        Q = np.diag(weight) + w_eq * A.T @ A
+        q_lin = -np.diag(weight) @ F_nominal - w_eq * A.T @ b
+        self._qp_cost.evaluator().UpdateCoefficients(2 * Q, 2 * q_lin)
+        for k in range(2):
+            A_k = np.zeros((self._local_rows.shape[0], 12))
+            upper = np.zeros(self._local_rows.shape[0])
+            lower = -np.inf * np.ones(self._local_rows.shape[0])
+            if supports[k]:
+                R = feet_poses[k].rotation().matrix()
+                block = np.zeros((6, 6))
+                block[:3, :3] = R.T
+                block[3:, 3:] = R.T
+                A_k[:, 6 * k : 6 * k + 6] = self._local_rows @ block
+                upper[-1] = -p.min_normal_force
+            else:
+                # The swing foot carries nothing: -1e-9 <= F <= 1e-9 through two-sided rows.
+                A_k[:6, 6 * k : 6 * k + 6] = np.eye(6)
+                lower[:6] = 0.0
+            self._qp_limits[k].evaluator().UpdateCoefficients(A_k, lower, upper)
+        result = self._qp_solver.Solve(self._qp, None, self._qp_options)
+        if result.is_success():
+            return result.GetSolution(self._F), True
+        return None, False
+
+    # ----------------------------------------------------------------- update
+    def _Update(self, context, state):
+        start = time.perf_counter()
+        s: _WbcState = copy.copy(context.get_abstract_state(self._state_index).get_value())
+        s.status = copy.copy(s.status)
+        p = self._params
+        plant, j = self._plant, self._joints
+        now = context.get_time()
+
+        # --- Command safety.
+        q_command = np.asarray(self._q_command_port.Eval(context), dtype=float)
+        if q_command.shape == (j.num_joints,) and np.all(np.isfinite(q_command)):
+            s.q_command = q_command
+            s.status.command_rejected = False
+        else:
+            s.status.command_rejected = True
+            s.status.rejected_count += 1
+        q_cmd = np.clip(s.q_command, self._lower, self._upper)
+        s.status.clamped_joints = int(np.count_nonzero(q_cmd != s.q_command))
+
+        # --- Measured kinematics (encoders + simulator base pose).
+        x = self._state_port.Eval(context)
+        meas = self._measured
+        plant.SetPositionsAndVelocities(meas, x)
+        feet_meas = [f.CalcPoseInWorld(meas) for f in self._feet]
+        p_com = plant.CalcCenterOfMassPositionInWorld(meas)
+        J_com = plant.CalcJacobianCenterOfMassTranslationalVelocity(meas, JacobianWrtVariable.kV, self._W, self._W)
+        v_com = J_com @ x[plant.num_positions() :]
+        X_WPelvis = self._pelvis.EvalPoseInWorld(meas)
+
+        # --- Foot sensors: ZMP and which feet carry weight.
+        ankle = [np.asarray(port.Eval(context)) for port in self._ankle_ports]
+        fz = [float((X.rotation().matrix() @ w[:3])[2]) for X, w in zip(feet_meas, ankle, strict=True)]
+        loaded = [f > p.touchdown_force for f in fz]
+        zmp, _ = ZmpFromFootWrenches(feet_meas, ankle, [ANKLE_SENSOR_ABOVE_FOOT] * 2)
+
+        # --- Hand forces from the wrist sensors (item 1), low-passed.
+        alpha = min(1.0, p.period / p.hand_force_time_constant)
+        hands_W = [h.CalcPoseInWorld(meas) for h in self._hands]
+        for k, port in enumerate(self._wrist_ports):
+            wrench = np.asarray(port.Eval(context))
+            R = plant.GetBodyByName(HAND_BODIES[SIDES[k]]).EvalPoseInWorld(meas).rotation().matrix()
+            f_env = R @ wrench[:3] + np.array([0.0, 0.0, self._hand_mass[k] * G])
+            if np.all(np.isfinite(f_env)):
+                s.hand_forces = s.hand_forces.copy()
+                s.hand_forces[k] = (1 - alpha) * s.hand_forces[k] + alpha * f_env
+
+        # --- Support phase machine.
+        mode: ContactMode = self._contact_mode_port.Eval(context)
+        self._AdvancePhase(s, mode, now, feet_meas, fz, loaded)
+        supports = self._IkSupports(s)
+        support_feet = [s.X_WFoot_held[k] for k in range(2) if supports[k]]
+        polygon = SupportPolygon(support_feet)
+
+        # --- Nominal COM, load overwrite (item 2) and stabilizer.
+        c_nominal = self._NominalCom(s, now)
+        p0 = np.array([c_nominal[0], c_nominal[1], np.mean([X.translation()[2] for X in support_feet])])
+        # Hand forces below the deadband are sensor noise and sway, not a load.
+        loads = [f if np.linalg.norm(f) > p.hand_force_deadband else np.zeros(3) for f in s.hand_forces]
+        moment = sum(np.cross(hands_W[k].translation() - p0, loads[k]) for k in range(2))
+        mg = self._mass * G
+        c_load = np.clip(np.array([-moment[1] / mg, moment[0] / mg]), -p.load_offset_limit, p.load_offset_limit)
+        omega = math.sqrt(G / max(p_com[2] - p0[2], 0.3))
+        dcm = p_com[:2] + v_com[:2] / omega
+        c_static_goal = ClampIntoPolygon(c_nominal + c_load + s.zmp_integral, polygon, p.com_margin)
+        step = np.clip(c_static_goal - s.com_static, -p.com_speed_limit * p.period, p.com_speed_limit * p.period)
+        c_static = s.com_static + step
+        if np.all(np.isfinite(zmp)) and s.phase in ("double", "left", "right"):
+            error = zmp[:2] - ClampIntoPolygon(c_nominal + c_load, polygon, p.com_margin)
+            s.zmp_integral = np.clip(
+                s.zmp_integral - p.zmp_integral_gain * p.period * error, -p.zmp_integral_limit, p.zmp_integral_limit
+            )
+        # DCM feedback: the COM velocity part of the DCM (xi - c = c_dot / omega), low-passed,
+        # moves the COM target against it. (The position part is held by the stiff
+        # joint servos; the ZMP integral above returns the ZMP to its reference.)
+        beta = min(1.0, p.period / p.velocity_time_constant)
+        s.com_velocity = (1 - beta) * s.com_velocity + beta * (v_com[:2] - step / p.period)
+        correction = np.clip(-p.dcm_gain * s.com_velocity / omega, -p.dcm_correction_limit, p.dcm_correction_limit)
+        c_target = ClampIntoPolygon(c_static + correction, polygon, 0.0)
+        s.com_static = c_static
+        s.com_command = c_target
+
+        # --- Inverse kinematics: support feet held, COM, pelvis (item 3).
+        q_leg = self._SolveLegs(s, q_cmd, mode, supports, c_target, J_com, now)
+        q_target = q_cmd.copy()
+        q_target[self._leg_joints] = q_leg
+        q_target = np.clip(q_target, self._lower, self._upper)
+        q_target = s.q_target + np.clip(q_target - s.q_target, -self._max_step, self._max_step)
+        s.q_target = q_target
+
+        # --- Contact forces and joint torques (item 4).
+        u, qp_ok = self._Feedforward(meas, feet_meas, hands_W, s.hand_forces, supports)
+        s.status.qp_success = qp_ok
+
+        # --- Fall flag.
+        tilt = math.acos(min(1.0, max(-1.0, X_WPelvis.rotation().matrix()[2, 2])))
+        fell = s.status.fell or X_WPelvis.translation()[2] < p.fall_height or tilt > p.fall_tilt
+
+        s.status.fell = bool(fell)
+        s.status.phase = s.phase
+        s.status.p_WCom = p_com
+        s.status.p_WCom_target = np.array([c_target[0], c_target[1], p_com[2]])
+        s.status.p_WZmp = zmp
+        s.status.p_WDcm = np.array([dcm[0], dcm[1], p0[2]])
+        s.status.com_offset_load = c_load
+        s.status.feet_loaded = (bool(loaded[0]), bool(loaded[1]))
+        s.status.step_ms = (time.perf_counter() - start) * 1e3
+
+        n = j.num_joints
+        state.get_mutable_discrete_state(self._x_desired_index).set_value(np.concatenate([q_target, np.zeros(n)]))
+        state.get_mutable_discrete_state(self._u_index).set_value(u)
+        state.get_mutable_discrete_state(self._estimates_index).set_value(
+            np.concatenate(
+                [p_com, np.nan_to_num(zmp, nan=0.0), [float(supports[0]), float(supports[1])], [float(fell)]]
+            )
+        )
+        state.get_mutable_abstract_state(self._state_index).set_value(s)
+
+    # ------------------------------------------------------------ phase logic
+    def _AdvancePhase(self, s: _WbcState, mode: ContactMode, now: float, feet_meas, fz, loaded):
+        p = self._params
+        commanded_single = mode.mode != DOUBLE_SUPPORT
+        stance = "left" if mode.mode == LEFT_SUPPORT else "right"
+
+        if s.phase == "double" and commanded_single:
+            s.com_from = self._NominalCom(s, now)
+            s.stance = stance
+            s.phase, s.phase_start = f"shift_to_{stance}", now
+            s.com_to = self._RestPoint(s.X_WFoot_held[SIDES.index(stance)])
+        elif s.phase.startswith("shift_to_") and s.phase != "shift_to_double":
+            k_swing = 1 - SIDES.index(s.stance)
+            if not commanded_single:
+                s.com_from = self._NominalCom(s, now)
+                s.phase, s.phase_start = "shift_to_double", now
+                s.com_to = self._DoubleCenter(s)
+            elif now - s.phase_start >= p.com_shift_time and (
+                fz[k_swing] < p.release_force or now - s.phase_start > 2 * p.com_shift_time
+            ):
+                s.phase, s.phase_start = s.stance, now
+                s.swing_from = s.X_WFoot_held[k_swing]
+        elif s.phase in ("left", "right") and not commanded_single:
+            s.phase, s.phase_start = f"landing_{s.stance}", now
+            s.swing_from = feet_meas[1 - SIDES.index(s.stance)]
+        elif s.phase.startswith("landing_"):
+            k_swing = 1 - SIDES.index(s.stance)
+            k_stance = SIDES.index(s.stance)
+            if commanded_single:
+                s.phase, s.phase_start = s.stance, now
+                s.swing_from = feet_meas[k_swing]
+            elif loaded[k_swing] and now - s.phase_start > 0.05:
+                # Touch-down: hold the swing foot where it landed, on the stance foot's plane.
+                held = list(s.X_WFoot_held)
+                held[k_swing] = _LevelPose(feet_meas[k_swing], s.X_WFoot_held[k_stance].translation()[2])
+                s.X_WFoot_held = held
+                s.com_from = self._NominalCom(s, now)
+                s.phase, s.phase_start = "shift_to_double", now
+                s.com_to = self._DoubleCenter(s)
+        elif s.phase == "shift_to_double":
+            if commanded_single and (s.stance == stance):
+                s.com_from = self._NominalCom(s, now)
+                s.phase, s.phase_start = f"shift_to_{stance}", now
+                s.com_to = self._RestPoint(s.X_WFoot_held[SIDES.index(stance)])
+            elif now - s.phase_start >= p.com_shift_time:
+                s.phase, s.phase_start = "double", now
+
+    def _RestPoint(self, X_WFoot: RigidTransform) -> np.ndarray:
+        """Where the COM rests over one foot: the sole centre plus the forward offset."""
+        return SoleCenter(X_WFoot) + X_WFoot.rotation().matrix()[:2, 0] * self._params.com_offset_x
+
+    def _DoubleCenter(self, s: _WbcState) -> np.ndarray:
+        return 0.5 * (self._RestPoint(s.X_WFoot_held[0]) + self._RestPoint(s.X_WFoot_held[1]))
+
+    def _NominalCom(self, s: _WbcState, now: float) -> np.ndarray:
+        if s.phase == "double":
+            return self._DoubleCenter(s)
+        if s.phase.startswith("shift_to_"):
+            a = _MinimumJerk((now - s.phase_start) / self._params.com_shift_time)
+            return (1 - a) * s.com_from + a * s.com_to
+        return self._RestPoint(s.X_WFoot_held[SIDES.index(s.stance)])
+
+    def _IkSupports(self, s: _WbcState) -> tuple[bool, bool]:
+        """Feet held in place by the IK (both, except while a foot swings)."""
+        if s.phase in ("left", "right") or s.phase.startswith("landing_"):
+            return (s.stance == "left", s.stance == "right")
+        return (True, True)
+
+    # --------------------------------------------------------------------- IK
+    def _SolveLegs(self, s: _WbcState, q_cmd, mode: ContactMode, supports, c_target, J_com_measured, now):
+        p = self._params
+        plant, j = self._plant, self._joints
+        ik = self._ik
+        q = s.ik_q.copy()
+        upper = np.setdiff1d(np.arange(j.num_joints), self._leg_joints)
+        q[j.q_index[upper]] = q_cmd[upper]
+        plant.SetPositions(ik, q)
+        # Commanded foot poses in the pelvis frame (from the Foot Step Commander's FK of the command).
+        X_PFeet = [mode.X_PLeftFoot, mode.X_PRightFoot]
+        k_anchor = 0 if supports[0] else 1
+        X_WAnchor = s.X_WFoot_held[k_anchor]
+        targets = []
+        for k in range(2):
+            if supports[k]:
+                targets.append(s.X_WFoot_held[k])
+            else:
+                targets.append(self._SwingTarget(s, X_WAnchor @ X_PFeet[k_anchor].inverse() @ X_PFeet[k], now))
+        # Pelvis: upright, yaw between the feet, height over the support feet as commanded.
+        yaw_R = _YawOnly(RotationMatrix(_AverageYaw(s.X_WFoot_held)))
+        heights = [-X_PFeet[k].translation()[2] for k in range(2) if supports[k]]
+        support_z = np.mean([s.X_WFoot_held[k].translation()[2] for k in range(2) if supports[k]])
+        pelvis_z = support_z + float(np.mean(heights))
+
+        rows, errors, weights = [], [], []
+        W = self._W
+        for k in range(2):
+            X = self._feet[k].CalcPoseInWorld(ik)
+            J = plant.CalcJacobianSpatialVelocity(ik, JacobianWrtVariable.kV, self._feet[k], np.zeros(3), W, W)
+            rows.append(J[:, self._ik_columns])
+            errors.append(
+                np.r_[_RotationError(targets[k].rotation(), X.rotation()), targets[k].translation() - X.translation()]
+            )
+            weights.append(np.full(6, p.foot_weight if supports[k] else p.foot_weight * 0.3))
+        c_ik = plant.CalcCenterOfMassPositionInWorld(ik)
+        J_com = plant.CalcJacobianCenterOfMassTranslationalVelocity(ik, JacobianWrtVariable.kV, W, W)
+        rows.append(J_com[:2, self._ik_columns])
+        errors.append(c_target - c_ik[:2])
+        weights.append(np.full(2, p.com_weight))
+        X_WP = self._pelvis.EvalPoseInWorld(ik)
+        J_pelvis = np.zeros((4, len(self._ik_columns)))
+        J_pelvis[0:3, 0:3] = np.eye(3)  # floating-base angular velocity (world)
+        J_pelvis[3, 5] = 1.0  # floating-base z velocity
+        rows.append(J_pelvis)
+        errors.append(np.r_[_RotationError(yaw_R, X_WP.rotation()), pelvis_z - X_WP.translation()[2]])
+        weights.append(np.full(4, p.pelvis_weight))
+        J = np.vstack(rows)
+        e = np.concatenate(errors)
+        w = np.concatenate(weights)
+        H = J.T @ (w[:, None] * J) + p.ik_damping * np.eye(J.shape[1])
+        dv = np.linalg.solve(H, J.T @ (w * e))
+        # Apply the step: floating base (angular, linear in world) and leg joints.
+        base = j.floating_q
+        quat_q = q[base.start : base.start + 4]
+        R = RotationMatrix(_Quaternion(quat_q))
+        R_new = RotationMatrix(_AngleAxisMatrix(dv[0:3])) @ R
+        q[base.start : base.start + 4] = R_new.ToQuaternion().wxyz()
+        q[base.start + 4 : base.stop] += dv[3:6]
+        legs_q = j.q_index[self._leg_joints]
+        q[legs_q] = np.clip(q[legs_q] + dv[6:], self._lower[self._leg_joints], self._upper[self._leg_joints])
+        s.ik_q = q
+        return q[legs_q]
+
+    def _SwingTarget(self, s: _WbcState, X_WCommanded: RigidTransform, now: float) -> RigidTransform:
+        """The swing foot's target: blended from where it left the ground to its commanded
+        pose (relative to the stance foot); when landing, lowered at a steady speed onto the
+        stance foot's plane (slightly below it, so that touch-down is felt)."""
+        p = self._params
+        t = now - s.phase_start
+        X_from = s.swing_from if s.swing_from is not None else X_WCommanded
+        if s.phase.startswith("landing_"):
+            z_ground = s.X_WFoot_held[SIDES.index(s.stance)].translation()[2]
+            z = max(z_ground - 0.005, X_from.translation()[2] - 0.15 * t)
+            p_target = X_WCommanded.translation().copy()
+            p_target[2] = z
+            return RigidTransform(_YawOnly(X_WCommanded.rotation()), p_target)
+        return _Interpolate(X_from, X_WCommanded, _MinimumJerk(t / p.swing_blend_time))
+
+    # ------------------------------------------------------------- torques
+    def _Feedforward(self, meas, feet_meas, hands_W, hand_forces, supports):
+        plant, j = self._plant, self._joints
+        W = self._W
+        tau_g = plant.CalcGravityGeneralizedForces(meas)
+        J_feet = np.vstack(
+            [plant.CalcJacobianSpatialVelocity(meas, JacobianWrtVariable.kV, f, np.zeros(3), W, W) for f in self._feet]
+        )
+        tau_hands = np.zeros_like(tau_g)
+        for k in range(2):
+            if np.any(hand_forces[k] != 0):
+                J = plant.CalcJacobianTranslationalVelocity(
+                    meas, JacobianWrtVariable.kV, self._hands[k], np.zeros(3), W, W
+                )
+                tau_hands += J.T @ hand_forces[k]
+        base = j.floating_v
+        A = J_feet[:, base].T
+        b = -(tau_g[base] + tau_hands[base])
+        weight_share = max(b[5], 0.0) / max(1, sum(supports))
+        F_nominal = np.zeros(12)
+        for k in range(2):
+            if supports[k]:
+                F_nominal[6 * k + 5] = weight_share
+        F, ok = self._SolveContactQp(A, b, feet_meas, supports, F_nominal)
+        if F is None:
+            F = F_nominal
+        u = -self._B.T @ (tau_g + J_feet.T @ F + tau_hands)
+        return np.clip(u, -j.effort_limit, j.effort_limit), ok
+
+
+def _Interpolate(X0: RigidTransform, X1: RigidTransform, a: float) -> RigidTransform:
+    if a >= 1.0:
+        return X1
+    q0 = X0.rotation().ToQuaternion()
+    q1 = X1.rotation().ToQuaternion()
+    return RigidTransform(RotationMatrix(q0.slerp(a, q1)), (1 - a) * X0.translation() + a * X1.translation())
+
+
+def _AverageYaw(feet) -> RotationMatrix:
+    yaws = [math.atan2(X.rotation().matrix()[1, 0], X.rotation().matrix()[0, 0]) for X in feet]
+    return RollPitchYaw(0.0, 0.0, math.atan2(np.mean(np.sin(yaws)), np.mean(np.cos(yaws)))).ToRotationMatrix()
+
+
+def _Quaternion(wxyz):
+    from pydrake.common.eigen_geometry import Quaternion
+
+    v = np.asarray(wxyz, dtype=float)
+    return Quaternion(v / np.linalg.norm(v))
+
+
+def _AngleAxisMatrix(w: np.ndarray) -> np.ndarray:
+    angle = float(np.linalg.norm(w))
+    if angle < 1e-12:
+        return np.eye(3)
+    k = w / angle
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K

@@ -1,0 +1,53 @@
+"""The WholeBodyController on the station: squat, push, bad commands."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from wbil.diagrams.scenario import LoadScenario, LoadScenarioFromString
+from wbil.diagrams.simulate import MakeSimDiagram, RunSimulation
+
+
+def _Run(scenario, duration, every=0.05):
+    diagram, info = MakeSimDiagram(scenario)
+    simulator = Simulator(diagram)
+    root = simulator.get_context()
+    wbc = diagram.GetSubsystemByName("whole_body_controller")
+    context = wbc.GetMyContextFromRoot(root)
+    plant_context = info.plant.GetMyContextFromRoot(root)
+    log = []
+    t = 0.0
+    while t < duration - 1e-9:
+        t += every
+        simulator.AdvanceTo(t)
+        status = wbc.GetOutputPort("status").Eval(context)
+        pelvis = info.plant.EvalBodyPoseInWorld(plant_context, info.joints.pelvis).translation()
+        log.append((t, pelvis.copy(), status))
+    return log
+
+
+@pytest.mark.slow
+def test_squat_lowers_the_pelvis_without_a_fall():
+    log = _Run(LoadScenario("squat"), 8.0, every=0.25)
+    heights = np.array([p[2] for _, p, _ in log])
+    assert not any(s.fell for _, _, s in log)
+    assert heights.min() < 1.0185 - 0.2
+    assert heights[-1] == pytest.approx(1.0185, abs=0.02)
+
+
+@pytest.mark.slow
+def test_survives_a_30_Ns_push_from_behind():
+    result = RunSimulation(LoadScenario("push"), duration=3.0)
+    assert not result["fell"]
+    assert result["pelvis_height_min_m"] > 0.95
+
+
+def test_non_finite_commands_do_not_topple_the_robot():
+    scenario = LoadScenarioFromString(
+        "name: bad\ncamera: {enabled: false}\ncontroller: {kind: wbc, script: bad_command}\n"
+    )
+    log = _Run(scenario, 2.0, every=0.1)
+    assert not any(s.fell for _, _, s in log)
+    rejected = [s.rejected_count for _, _, s in log]
+    assert rejected[-1] > 0  # the NaN window (1.0-1.5 s) was seen and rejected
+    pelvis = np.array([p for _, p, _ in log])
+    assert np.max(np.abs(pelvis[:, 2] - 1.0185)) < 0.01
