@@ -69,6 +69,7 @@ class ScriptedJointCommand(LeafSystem):
         self._params = params or ScriptParams()
         self._q0 = np.asarray(q_initial, dtype=float).copy()
         self._index = {name: i for i, name in enumerate(JOINT_NAMES)}
+        self._leg_indices = [i for i, name in enumerate(JOINT_NAMES) if "LEG" in name]
         self.DeclareVectorOutputPort(name="q_command", size=len(JOINT_NAMES), calc=self._Calc)
 
     def Duration(self) -> float:
@@ -86,9 +87,7 @@ class ScriptedJointCommand(LeafSystem):
         if self._script == "squat":
             down = _Ramp(t, p.start_time, p.move_time) - _Ramp(t, p.start_time + p.move_time + p.hold_time, p.move_time)
             legs = ResetPosture(RESET_PELVIS_HEIGHT - p.squat_depth * down)
-            for name, value in legs.items():
-                if "LEG" in name:
-                    q[self._index[name]] = value
+            q[self._leg_indices] = [legs[JOINT_NAMES[i]] for i in self._leg_indices]
         elif self._script == "hold_load":
             a = _Ramp(t, p.start_time, 2.0)
             for arm, sign in (("RARM", 1.0), ("LARM", -1.0)):

@@ -64,6 +64,31 @@ def SignedMargin(point_xy: np.ndarray, polygon: np.ndarray) -> float:
     return -float(np.min(np.linalg.norm(p - nearest, axis=1)))
 
 
+class ConvexPolygon:
+    """A counter-clockwise convex polygon with its inward edge normals precomputed, for
+    fast repeated clamping in a control loop (plain floats, no small-array numpy)."""
+
+    def __init__(self, polygon: np.ndarray):
+        self.vertices = np.asarray(polygon, dtype=float)
+        edges = np.roll(self.vertices, -1, axis=0) - self.vertices
+        normals = np.stack([-edges[:, 1], edges[:, 0]], axis=1) / np.linalg.norm(edges, axis=1)[:, None]
+        self._rows = [(float(n[0]), float(n[1]), float(n @ a)) for n, a in zip(normals, self.vertices, strict=True)]
+
+    def Clamp(self, x: float, y: float, margin: float = 0.0) -> tuple[float, float]:
+        """Nearest point at least ``margin`` inside (iterated half-plane projections)."""
+        for _ in range(8):
+            worst, row = 0.0, None
+            for nx, ny, c in self._rows:
+                d = nx * x + ny * y - c - margin
+                if d < worst:
+                    worst, row = d, (nx, ny)
+            if row is None:
+                break
+            x -= worst * row[0]
+            y -= worst * row[1]
+        return x, y
+
+
 def ClampIntoPolygon(point_xy: np.ndarray, polygon: np.ndarray, margin: float = 0.0) -> np.ndarray:
     """The point if it lies at least ``margin`` inside, else the nearest such point
     (the polygon's edges moved inward by ``margin``; iterative projection)."""
@@ -91,12 +116,12 @@ def ZmpFromFootWrenches(foot_poses: list[RigidTransform], wrenches_S: list[np.nd
     Returns (p_WZmp (3,), total vertical force). With no load, the ZMP is NaN.
     """
     numerator_x = numerator_y = total_fz = 0.0
-    z0 = float(np.mean([X.translation()[2] for X in foot_poses]))
+    z0 = sum(X.translation()[2] for X in foot_poses) / len(foot_poses)
     for X_WF, wrench, offset in zip(foot_poses, wrenches_S, sensor_offsets_z, strict=True):
         R = X_WF.rotation().matrix()
         f = R @ wrench[:3]
         tau = R @ wrench[3:]
-        p_S = X_WF.translation() + R @ np.array([0.0, 0.0, offset])
+        p_S = X_WF.translation() + R[:, 2] * offset
         h = p_S[2] - z0
         # Moment about the ground point p: tau + (p_S - p) x f; zero x and y components give:
         numerator_x += p_S[0] * f[2] - h * f[0] - tau[1]

@@ -76,7 +76,7 @@ from wbil.systems.messages import DOUBLE_SUPPORT, LEFT_SUPPORT, ContactMode, Wbc
 from wbil.systems.support_polygon import (
     SOLE_X,
     SOLE_Y,
-    ClampIntoPolygon,
+    ConvexPolygon,
     SoleCenter,
     SupportPolygon,
     ZmpFromFootWrenches,
@@ -105,10 +105,10 @@ class WholeBodyControllerParams:
     # Where the COM rests relative to the support polygon's centre (m, x forward): the
     # reset posture's COM is 2.7 cm ahead of the sole centres, which keeps it still.
     com_offset_x: float = 0.027
-    # Speed limit of the static COM target (m/s).
-    com_speed_limit: float = 0.15
+    # Natural frequency (rad/s) of the critically damped filter on the static COM target.
+    com_filter_frequency: float = 3.0
     # Low-pass time constant of the hand force estimate (s) and the limit of the COM overwrite (m).
-    hand_force_time_constant: float = 0.2
+    hand_force_time_constant: float = 0.5
     hand_force_deadband: float = 15.0
     load_offset_limit: float = 0.12
     # Support changes.
@@ -150,7 +150,16 @@ class _WbcState:
     com_static: np.ndarray = field(default_factory=lambda: np.zeros(2))
     com_command: np.ndarray = field(default_factory=lambda: np.zeros(2))
     com_velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    com_static_velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))
     status: WbcStatus = field(default_factory=WbcStatus)
+
+    def __deepcopy__(self, memo):
+        # Drake copies abstract state with deepcopy on every update. The controller
+        # never mutates these arrays in place (each update assigns new ones), so a
+        # shallow copy is a faithful copy and keeps the 500 Hz tick cheap.
+        twin = copy.copy(self)
+        twin.status = copy.copy(self.status)
+        return twin
 
 
 def _MinimumJerk(s: float) -> float:
@@ -217,6 +226,7 @@ class WholeBodyController(LeafSystem):
         self._pelvis = plant.GetBodyByName(PELVIS_BODY, model)
         self._feet = [plant.GetFrameByName(END_EFFECTOR_FRAMES[f"{s}_foot"], model) for s in SIDES]
         self._hands = [plant.GetFrameByName(END_EFFECTOR_FRAMES[f"{s}_hand"], model) for s in SIDES]
+        self._hand_bodies = [plant.GetBodyByName(HAND_BODIES[s], model) for s in SIDES]
         self._B = plant.MakeActuationMatrix()
         self._mass = plant.CalcTotalMass(self._measured)
         self._hand_mass = []
@@ -233,6 +243,7 @@ class WholeBodyController(LeafSystem):
         j = self._joints
         n = j.num_joints
         self._leg_joints = np.array([j.index(name) for name in j.names if "LEG" in name])
+        self._upper_joints = np.setdiff1d(np.arange(len(j.names)), self._leg_joints)
         self._ik_columns = np.concatenate(
             [np.arange(j.floating_v.start, j.floating_v.stop), j.v_index[self._leg_joints]]
         )
@@ -362,22 +373,27 @@ class WholeBodyController(LeafSystem):
         Q = np.diag(weight) + w_eq * A.T @ A
         q_lin = -np.diag(weight) @ F_nominal - w_eq * A.T @ b
         self._qp_cost.evaluator().UpdateCoefficients(2 * Q, 2 * q_lin)
-        for k in range(2):
-            A_k = np.zeros((self._local_rows.shape[0], 12))
-            upper = np.zeros(self._local_rows.shape[0])
-            lower = -np.inf * np.ones(self._local_rows.shape[0])
-            if supports[k]:
-                R = feet_poses[k].rotation().matrix()
-                block = np.zeros((6, 6))
-                block[:3, :3] = R.T
-                block[3:, 3:] = R.T
-                A_k[:, 6 * k : 6 * k + 6] = self._local_rows @ block
-                upper[-1] = -p.min_normal_force
-            else:
-                # The swing foot carries nothing: -1e-9 <= F <= 1e-9 through two-sided rows.
-                A_k[:6, 6 * k : 6 * k + 6] = np.eye(6)
-                lower[:6] = 0.0
-            self._qp_limits[k].evaluator().UpdateCoefficients(A_k, lower, upper)
+        # The limits depend only on which feet support and how they are turned: update
+        # them when that changes.
+        key = (tuple(supports), tuple(tuple(np.round(X.rotation().matrix().ravel(), 6)) for X in feet_poses))
+        if key != getattr(self, "_qp_limits_key", None):
+            self._qp_limits_key = key
+            for k in range(2):
+                A_k = np.zeros((self._local_rows.shape[0], 12))
+                upper = np.zeros(self._local_rows.shape[0])
+                lower = -np.inf * np.ones(self._local_rows.shape[0])
+                if supports[k]:
+                    R = feet_poses[k].rotation().matrix()
+                    block = np.zeros((6, 6))
+                    block[:3, :3] = R.T
+                    block[3:, 3:] = R.T
+                    A_k[:, 6 * k : 6 * k + 6] = self._local_rows @ block
+                    upper[-1] = -p.min_normal_force
+                else:
+                    # The swing foot carries nothing.
+                    A_k[:6, 6 * k : 6 * k + 6] = np.eye(6)
+                    lower[:6] = 0.0
+                self._qp_limits[k].evaluator().UpdateCoefficients(A_k, lower, upper)
         result = self._qp_solver.Solve(self._qp, None, self._qp_options)
         if result.is_success():
             return result.GetSolution(self._F), True
@@ -409,8 +425,11 @@ class WholeBodyController(LeafSystem):
         plant.SetPositionsAndVelocities(meas, x)
         feet_meas = [f.CalcPoseInWorld(meas) for f in self._feet]
         p_com = plant.CalcCenterOfMassPositionInWorld(meas)
-        J_com = plant.CalcJacobianCenterOfMassTranslationalVelocity(meas, JacobianWrtVariable.kV, self._W, self._W)
-        v_com = J_com @ x[plant.num_positions() :]
+        v_com = plant.CalcCenterOfMassTranslationalVelocityInWorld(meas)
+        W = self._W
+        J_feet = [
+            plant.CalcJacobianSpatialVelocity(meas, JacobianWrtVariable.kV, f, np.zeros(3), W, W) for f in self._feet
+        ]
         X_WPelvis = self._pelvis.EvalPoseInWorld(meas)
 
         # --- Foot sensors: ZMP and which feet carry weight.
@@ -424,7 +443,7 @@ class WholeBodyController(LeafSystem):
         hands_W = [h.CalcPoseInWorld(meas) for h in self._hands]
         for k, port in enumerate(self._wrist_ports):
             wrench = np.asarray(port.Eval(context))
-            R = plant.GetBodyByName(HAND_BODIES[SIDES[k]]).EvalPoseInWorld(meas).rotation().matrix()
+            R = self._hand_bodies[k].EvalPoseInWorld(meas).rotation().matrix()
             f_env = R @ wrench[:3] + np.array([0.0, 0.0, self._hand_mass[k] * G])
             if np.all(np.isfinite(f_env)):
                 s.hand_forces = s.hand_forces.copy()
@@ -435,7 +454,7 @@ class WholeBodyController(LeafSystem):
         self._AdvancePhase(s, mode, now, feet_meas, fz, loaded)
         supports = self._IkSupports(s)
         support_feet = [s.X_WFoot_held[k] for k in range(2) if supports[k]]
-        polygon = SupportPolygon(support_feet)
+        polygon = self._Polygon(supports, s.X_WFoot_held)
 
         # --- Nominal COM, load overwrite (item 2) and stabilizer.
         c_nominal = self._NominalCom(s, now)
@@ -447,11 +466,19 @@ class WholeBodyController(LeafSystem):
         c_load = np.clip(np.array([-moment[1] / mg, moment[0] / mg]), -p.load_offset_limit, p.load_offset_limit)
         omega = math.sqrt(G / max(p_com[2] - p0[2], 0.3))
         dcm = p_com[:2] + v_com[:2] / omega
-        c_static_goal = ClampIntoPolygon(c_nominal + c_load + s.zmp_integral, polygon, p.com_margin)
-        step = np.clip(c_static_goal - s.com_static, -p.com_speed_limit * p.period, p.com_speed_limit * p.period)
+        goal = c_nominal + c_load + s.zmp_integral
+        c_static_goal = np.array(polygon.Clamp(goal[0], goal[1], p.com_margin))
+        # The static target follows its goal through a critically damped second-order
+        # filter: a COM acceleration c_ddot shifts the ZMP by -c_ddot / omega^2, so the
+        # target must not jerk (a load near the toes would tip the robot over them).
+        wf = p.com_filter_frequency
+        c_ddot = wf * wf * (c_static_goal - s.com_static) - 2.0 * wf * s.com_static_velocity
+        s.com_static_velocity = s.com_static_velocity + c_ddot * p.period
+        step = s.com_static_velocity * p.period
         c_static = s.com_static + step
         if np.all(np.isfinite(zmp)) and s.phase in ("double", "left", "right"):
-            error = zmp[:2] - ClampIntoPolygon(c_nominal + c_load, polygon, p.com_margin)
+            reference = c_nominal + c_load
+            error = zmp[:2] - np.array(polygon.Clamp(reference[0], reference[1], p.com_margin))
             s.zmp_integral = np.clip(
                 s.zmp_integral - p.zmp_integral_gain * p.period * error, -p.zmp_integral_limit, p.zmp_integral_limit
             )
@@ -461,12 +488,12 @@ class WholeBodyController(LeafSystem):
         beta = min(1.0, p.period / p.velocity_time_constant)
         s.com_velocity = (1 - beta) * s.com_velocity + beta * (v_com[:2] - step / p.period)
         correction = np.clip(-p.dcm_gain * s.com_velocity / omega, -p.dcm_correction_limit, p.dcm_correction_limit)
-        c_target = ClampIntoPolygon(c_static + correction, polygon, 0.0)
+        c_target = np.array(polygon.Clamp(c_static[0] + correction[0], c_static[1] + correction[1], 0.0))
         s.com_static = c_static
         s.com_command = c_target
 
         # --- Inverse kinematics: support feet held, COM, pelvis (item 3).
-        q_leg = self._SolveLegs(s, q_cmd, mode, supports, c_target, J_com, now)
+        q_leg = self._SolveLegs(s, q_cmd, mode, supports, c_target, J_feet, now)
         q_target = q_cmd.copy()
         q_target[self._leg_joints] = q_leg
         q_target = np.clip(q_target, self._lower, self._upper)
@@ -474,7 +501,7 @@ class WholeBodyController(LeafSystem):
         s.q_target = q_target
 
         # --- Contact forces and joint torques (item 4).
-        u, qp_ok = self._Feedforward(meas, feet_meas, hands_W, s.hand_forces, supports)
+        u, qp_ok = self._Feedforward(meas, s.X_WFoot_held, J_feet, hands_W, s.hand_forces, supports)
         s.status.qp_success = qp_ok
 
         # --- Fall flag.
@@ -552,6 +579,14 @@ class WholeBodyController(LeafSystem):
         """Where the COM rests over one foot: the sole centre plus the forward offset."""
         return SoleCenter(X_WFoot) + X_WFoot.rotation().matrix()[:2, 0] * self._params.com_offset_x
 
+    def _Polygon(self, supports, held) -> ConvexPolygon:
+        """The support polygon of the held feet, rebuilt only when they change."""
+        key = (supports, tuple(tuple(np.round(X.GetAsMatrix34().ravel(), 9)) for X in held))
+        if getattr(self, "_polygon_key", None) != key:
+            self._polygon_key = key
+            self._polygon = ConvexPolygon(SupportPolygon([X for X, on in zip(held, supports, strict=True) if on]))
+        return self._polygon
+
     def _DoubleCenter(self, s: _WbcState) -> np.ndarray:
         return 0.5 * (self._RestPoint(s.X_WFoot_held[0]) + self._RestPoint(s.X_WFoot_held[1]))
 
@@ -570,13 +605,12 @@ class WholeBodyController(LeafSystem):
         return (True, True)
 
     # --------------------------------------------------------------------- IK
-    def _SolveLegs(self, s: _WbcState, q_cmd, mode: ContactMode, supports, c_target, J_com_measured, now):
+    def _SolveLegs(self, s: _WbcState, q_cmd, mode: ContactMode, supports, c_target, J_feet_measured, now):
         p = self._params
         plant, j = self._plant, self._joints
         ik = self._ik
         q = s.ik_q.copy()
-        upper = np.setdiff1d(np.arange(j.num_joints), self._leg_joints)
-        q[j.q_index[upper]] = q_cmd[upper]
+        q[j.q_index[self._upper_joints]] = q_cmd[self._upper_joints]
         plant.SetPositions(ik, q)
         # Commanded foot poses in the pelvis frame (from the Foot Step Commander's FK of the command).
         X_PFeet = [mode.X_PLeftFoot, mode.X_PRightFoot]
@@ -590,16 +624,18 @@ class WholeBodyController(LeafSystem):
                 targets.append(self._SwingTarget(s, X_WAnchor @ X_PFeet[k_anchor].inverse() @ X_PFeet[k], now))
         # Pelvis: upright, yaw between the feet, height over the support feet as commanded.
         yaw_R = _YawOnly(RotationMatrix(_AverageYaw(s.X_WFoot_held)))
-        heights = [-X_PFeet[k].translation()[2] for k in range(2) if supports[k]]
+        # The commanded pelvis height over the ground is set by the lower commanded foot
+        # (a lifted foot in the command must not lower the pelvis while both are held).
+        height = max(-X_PFeet[0].translation()[2], -X_PFeet[1].translation()[2])
         support_z = np.mean([s.X_WFoot_held[k].translation()[2] for k in range(2) if supports[k]])
-        pelvis_z = support_z + float(np.mean(heights))
+        pelvis_z = support_z + height
 
         rows, errors, weights = [], [], []
         W = self._W
         for k in range(2):
             X = self._feet[k].CalcPoseInWorld(ik)
-            J = plant.CalcJacobianSpatialVelocity(ik, JacobianWrtVariable.kV, self._feet[k], np.zeros(3), W, W)
-            rows.append(J[:, self._ik_columns])
+            # The measured configuration's Jacobians (a quasi-Newton step; the errors are exact).
+            rows.append(J_feet_measured[k][:, self._ik_columns])
             errors.append(
                 np.r_[_RotationError(targets[k].rotation(), X.rotation()), targets[k].translation() - X.translation()]
             )
@@ -649,13 +685,11 @@ class WholeBodyController(LeafSystem):
         return _Interpolate(X_from, X_WCommanded, _MinimumJerk(t / p.swing_blend_time))
 
     # ------------------------------------------------------------- torques
-    def _Feedforward(self, meas, feet_meas, hands_W, hand_forces, supports):
+    def _Feedforward(self, meas, held_feet, J_feet, hands_W, hand_forces, supports):
         plant, j = self._plant, self._joints
         W = self._W
         tau_g = plant.CalcGravityGeneralizedForces(meas)
-        J_feet = np.vstack(
-            [plant.CalcJacobianSpatialVelocity(meas, JacobianWrtVariable.kV, f, np.zeros(3), W, W) for f in self._feet]
-        )
+        J_feet = np.vstack(J_feet)
         tau_hands = np.zeros_like(tau_g)
         for k in range(2):
             if np.any(hand_forces[k] != 0):
@@ -671,7 +705,7 @@ class WholeBodyController(LeafSystem):
         for k in range(2):
             if supports[k]:
                 F_nominal[6 * k + 5] = weight_share
-        F, ok = self._SolveContactQp(A, b, feet_meas, supports, F_nominal)
+        F, ok = self._SolveContactQp(A, b, held_feet, supports, F_nominal)
         if F is None:
             F = F_nominal
         u = -self._B.T @ (tau_g + J_feet.T @ F + tau_hands)
