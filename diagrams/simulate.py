@@ -11,11 +11,12 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from wbil.diagrams.scenario import Scenario
 from wbil.diagrams.station import InitialJointPositions, MakeStation, StationInfo
-from wbil.models.jaxon import FOOT_BODIES
+from wbil.models.jaxon import END_EFFECTOR_FRAMES, FOOT_BODIES
 from wbil.systems.foot_step_commander import FootStepCommander, FootStepCommanderParams
 from wbil.systems.scheduled_push import ScheduledPush
 from wbil.systems.scripted_joint_command import ScriptedJointCommand
 from wbil.systems.standing_controller import StandingController, StandingControllerParams
+from wbil.systems.support_polygon import SignedMargin, SupportPolygon
 from wbil.systems.whole_body_controller import WholeBodyController, WholeBodyControllerParams
 
 # A fall: the pelvis below this height (m), or a robot link other than a sole on the ground.
@@ -122,6 +123,64 @@ class FallMonitor:
         return pelvis_height < FALL_PELVIS_HEIGHT or bool(self.GroundContacts(query_object))
 
 
+class BalanceRecorder:
+    """Balance metrics of a run with the WholeBodyController, sampled by RunSimulation.
+
+    The COM is the robot's true one (payloads included, from the simulation); the
+    support polygon is that of the feet whose ankle sensors carry more than 25 N;
+    the ZMP is the WholeBodyController's, measured with the ankle sensors.
+    """
+
+    def __init__(self, diagram, info: StationInfo):
+        self._info = info
+        self._wbc = diagram.GetSubsystemByName("whole_body_controller")
+        self._fsc = diagram.GetSubsystemByName("foot_step_commander")
+        self._station = diagram.GetSubsystemByName("station")
+        plant = info.plant
+        self._feet = [plant.GetFrameByName(END_EFFECTOR_FRAMES[f"{s}_foot"], info.robot) for s in ("left", "right")]
+        self.com_margins, self.zmp_margins, self.single_time = [], [], 0.0
+        self.first_status = None
+        self.status = None
+
+    def Sample(self, root, dt: float):
+        plant, robot = self._info.plant, self._info.robot
+        plant_context = plant.GetMyContextFromRoot(root)
+        station_context = self._station.GetMyContextFromRoot(root)
+        status = self._wbc.GetOutputPort("status").Eval(self._wbc.GetMyContextFromRoot(root))
+        self.first_status = self.first_status or status
+        self.status = status
+        loaded = []
+        for side, frame in zip(("left", "right"), self._feet, strict=True):
+            wrench = self._station.GetOutputPort(f"{side}_ankle_wrench_measured").Eval(station_context)
+            X_WF = frame.CalcPoseInWorld(plant_context)
+            if (X_WF.rotation().matrix() @ wrench[:3])[2] > 25.0:
+                loaded.append(X_WF)
+        if len(loaded) == 1:
+            self.single_time += dt
+        if not loaded:
+            self.com_margins.append(-1.0)  # airborne: no support at all
+            return
+        polygon = SupportPolygon(loaded)
+        com = plant.CalcCenterOfMassPositionInWorld(plant_context, [robot])
+        self.com_margins.append(SignedMargin(com[:2], polygon))
+        if np.all(np.isfinite(status.p_WZmp)):
+            self.zmp_margins.append(SignedMargin(status.p_WZmp[:2], polygon))
+
+    def Metrics(self, root) -> dict:
+        mode = self._fsc.GetOutputPort("contact_mode").Eval(self._fsc.GetMyContextFromRoot(root))
+        status = self.status
+        return {
+            "com_margin_min_m": float(np.min(self.com_margins)) if self.com_margins else None,
+            "zmp_margin_min_m": float(np.min(self.zmp_margins)) if self.zmp_margins else None,
+            "mode_switches": int(mode.switches),
+            "single_support_s": round(self.single_time, 3),
+            "rejected_commands": int(status.rejected_count),
+            "wbc_fell": bool(status.fell),
+            "com_offset_load_m": [float(v) for v in status.com_offset_load],
+            "robot_com_shift_x_m": float(status.p_WCom[0] - self.first_status.p_WCom[0]),
+        }
+
+
 def RunSimulation(
     scenario: Scenario,
     duration: float | None = None,
@@ -145,6 +204,7 @@ def RunSimulation(
     if meshcat is not None and html_path:
         meshcat.StartRecording(set_visualizations_while_recording=True)
 
+    recorder = BalanceRecorder(diagram, info) if scenario.controller.kind == "wbc" else None
     pelvis = info.joints.pelvis
     p_start = plant.EvalBodyPoseInWorld(plant_context, pelvis).translation().copy()
     heights = [p_start[2]]
@@ -163,6 +223,8 @@ def RunSimulation(
         simulator.AdvanceTo(t)
         height = plant.EvalBodyPoseInWorld(plant_context, pelvis).translation()[2]
         heights.append(height)
+        if recorder is not None:
+            recorder.Sample(context, MONITOR_PERIOD)
         if not fell:
             query = query_port.Eval(station_context)
             if monitor.Fell(height, query):
@@ -182,7 +244,7 @@ def RunSimulation(
         with open(html_path, "w") as f:
             f.write(meshcat.StaticHtml())
 
-    return {
+    result = {
         "scenario": scenario.name,
         "seed": scenario.seed if seed is None else seed,
         "duration_s": duration,
@@ -198,3 +260,6 @@ def RunSimulation(
         "pelvis_drift_m": float(np.linalg.norm(p_end - p_start)),
         "objects": [{"kind": o.kind, "xyz": [float(x) for x in o.X_WObject.translation()]} for o in info.objects],
     }
+    if recorder is not None:
+        result.update(recorder.Metrics(context))
+    return result

@@ -222,6 +222,7 @@ class WholeBodyController(LeafSystem):
         self._joints = RobotJoints(plant, model)
         self._measured = plant.CreateDefaultContext()
         self._ik = plant.CreateDefaultContext()
+        self._command = plant.CreateDefaultContext()
         self._W = plant.world_frame()
         self._pelvis = plant.GetBodyByName(PELVIS_BODY, model)
         self._feet = [plant.GetFrameByName(END_EFFECTOR_FRAMES[f"{s}_foot"], model) for s in SIDES]
@@ -453,6 +454,15 @@ class WholeBodyController(LeafSystem):
         mode: ContactMode = self._contact_mode_port.Eval(context)
         self._AdvancePhase(s, mode, now, feet_meas, fz, loaded)
         supports = self._IkSupports(s)
+        # Support feet are held where they are: their measured place on the ground (x, y,
+        # yaw), flat at the height latched when they landed. The IK then never commands
+        # the feet against each other, whose steady push would make them creep (SAP's
+        # regularized friction) and leave the model's base off the real one.
+        held = list(s.X_WFoot_held)
+        for k in range(2):
+            if supports[k] and loaded[k]:
+                held[k] = _LevelPose(feet_meas[k], s.X_WFoot_held[k].translation()[2])
+        s.X_WFoot_held = held
         support_feet = [s.X_WFoot_held[k] for k in range(2) if supports[k]]
         polygon = self._Polygon(supports, s.X_WFoot_held)
 
@@ -612,8 +622,14 @@ class WholeBodyController(LeafSystem):
         q = s.ik_q.copy()
         q[j.q_index[self._upper_joints]] = q_cmd[self._upper_joints]
         plant.SetPositions(ik, q)
-        # Commanded foot poses in the pelvis frame (from the Foot Step Commander's FK of the command).
-        X_PFeet = [mode.X_PLeftFoot, mode.X_PRightFoot]
+        # Commanded foot poses in the pelvis frame, by forward kinematics of this tick's
+        # command (the Foot Step Commander's, at 30 Hz, would make the targets a staircase).
+        command = self._command
+        q_c = s.ik_q.copy()
+        q_c[j.q_index] = q_cmd
+        q_c[j.floating_q] = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        plant.SetPositions(command, q_c)
+        X_PFeet = [f.CalcPoseInWorld(command) for f in self._feet]
         k_anchor = 0 if supports[0] else 1
         X_WAnchor = s.X_WFoot_held[k_anchor]
         targets = []
@@ -634,8 +650,8 @@ class WholeBodyController(LeafSystem):
         W = self._W
         for k in range(2):
             X = self._feet[k].CalcPoseInWorld(ik)
-            # The measured configuration's Jacobians (a quasi-Newton step; the errors are exact).
-            rows.append(J_feet_measured[k][:, self._ik_columns])
+            J = plant.CalcJacobianSpatialVelocity(ik, JacobianWrtVariable.kV, self._feet[k], np.zeros(3), W, W)
+            rows.append(J[:, self._ik_columns])
             errors.append(
                 np.r_[_RotationError(targets[k].rotation(), X.rotation()), targets[k].translation() - X.translation()]
             )
