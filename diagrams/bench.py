@@ -43,8 +43,43 @@ def BenchWholeBodyController(scenario_name: str = "squat", duration: float = 4.0
     return _Percentiles("wbc_step", samples[10:])  # skip the first ticks (warm-up)
 
 
-def RunBench(components: list[str] | None = None) -> dict:
-    results = {}
-    if components is None or "wbc" in components:
-        results.update(BenchWholeBodyController())
+def RunBench(push: bool = False) -> dict:
+    """The benchmark figures; with ``push``, also the largest survived pushes (slow)."""
+    results = BenchWholeBodyController()
+    if push:
+        for direction in ("front", "back", "side"):
+            results[f"push_{direction}_max_Ns"] = LargestSurvivedPush(direction)
     return results
+
+
+PUSH_DIRECTIONS = {"front": (1.0, 0.0), "back": (-1.0, 0.0), "side": (0.0, 1.0)}
+
+
+def SurvivesPush(impulse: float, direction: str, duration: float = 0.1, settle: float = 2.5) -> bool:
+    """Whether the WholeBodyController keeps the robot up after an impulse (N s) at the
+    pelvis, delivered as a constant force over ``duration`` seconds after 1 s of standing.
+    ``front`` pushes from behind (toward +x), ``side`` toward +y."""
+    from wbil.diagrams.scenario import PushConfig
+    from wbil.diagrams.simulate import RunSimulation
+
+    scenario = LoadScenario("push")
+    dx, dy = PUSH_DIRECTIONS[direction]
+    force = impulse / duration
+    scenario.pushes = [PushConfig(start_s=1.0, duration_s=duration, force=[dx * force, dy * force, 0.0])]
+    result = RunSimulation(scenario, duration=1.0 + duration + settle)
+    return not result["fell"]
+
+
+def LargestSurvivedPush(direction: str, low: float = 10.0, high: float = 100.0, tolerance: float = 2.5) -> float:
+    """Bisection for the largest survived impulse (N s) in [low, high]."""
+    if not SurvivesPush(low, direction):
+        return 0.0
+    if SurvivesPush(high, direction):
+        return high
+    while high - low > tolerance:
+        middle = 0.5 * (low + high)
+        if SurvivesPush(middle, direction):
+            low = middle
+        else:
+            high = middle
+    return low

@@ -85,6 +85,17 @@ def sim(
 
 
 @app.command()
+def bench(
+    push: bool = typer.Option(False, "--push", help="also search the largest survived pelvis pushes (minutes)"),
+    as_json: bool = typer.Option(False, "--json", help="print one JSON object with the results"),
+):
+    """Time the components on realistic streams (keys <component>_<what>_ms_p50 / _p95)."""
+    from wbil.diagrams.bench import RunBench
+
+    _PrintResult(RunBench(push=push), as_json)
+
+
+@app.command()
 def scenarios():
     """List the built-in scenarios."""
     for name in BuiltinScenarioNames():

@@ -247,10 +247,13 @@ def MakeStation(
     # Sensors.
     encoders = builder.AddNamedSystem("joint_encoders", JointEncoders(joints))
     builder.Connect(plant.get_state_output_port(robot), encoders.get_input_port())
-    for sensor_name, (joint_name, _frame) in FORCE_SENSORS.items():
-        sensor = builder.AddNamedSystem(f"{sensor_name}_ft_sensor", ForceTorqueSensor(plant, joint_name, robot))
-        builder.Connect(plant.get_reaction_forces_output_port(), sensor.get_input_port())
-        builder.ExportOutput(sensor.get_output_port(), f"{sensor_name}_wrench_measured")
+    sensors = builder.AddNamedSystem(
+        "ft_sensors", ForceTorqueSensor(plant, {name: joint for name, (joint, _frame) in FORCE_SENSORS.items()}, robot)
+    )
+    builder.Connect(plant.get_reaction_forces_output_port(), sensors.get_input_port())
+    for sensor_name in FORCE_SENSORS:
+        port = f"{sensor_name}_wrench_measured"
+        builder.ExportOutput(sensors.GetOutputPort(port), port)
     imu_frame = plant.GetFrameByName(IMU_FRAME, robot)
     X_BS = imu_frame.GetFixedPoseInBodyFrame()
     accelerometer = builder.AddNamedSystem("imu_accelerometer", Accelerometer(imu_frame.body(), X_BS, GRAVITY))

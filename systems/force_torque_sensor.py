@@ -6,7 +6,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import LeafSystem, ValueProducer
 
 
 class ForceTorqueSensor(LeafSystem):
@@ -25,36 +25,60 @@ class ForceTorqueSensor(LeafSystem):
     order ``[f, tau]`` follows JSK's hrpsys sensors (Drake's SpatialForce
     stores ``[tau, f]``).
 
+    One system reads all of the robot's sensors from one evaluation of the plant's
+    reaction forces (a list of every joint's wrench, costly to hand to Python), so
+    each sensor has an output port ``<name>_wrench_measured``.
+
     .. pydrake_system::
 
         name: ForceTorqueSensor
         input_ports:
         - reaction_forces
         output_ports:
-        - wrench_measured
+        - <name>_wrench_measured (one per sensor)
 
     Args:
         plant: the simulation plant (finalized).
-        weld_joint_name: the sensor's weld joint.
+        sensors: sensor name -> its weld joint (for example models/jaxon FORCE_SENSORS).
         model: the robot's model instance.
     """
 
-    def __init__(self, plant: MultibodyPlant, weld_joint_name: str, model=None):
+    def __init__(self, plant: MultibodyPlant, sensors: dict[str, str], model=None):
         super().__init__()
-        joint = plant.GetJointByName(weld_joint_name) if model is None else plant.GetJointByName(weld_joint_name, model)
-        X_CJc = joint.frame_on_child().GetFixedPoseInBodyFrame()
-        if joint.type_name() != "weld" or not X_CJc.IsNearlyIdentity(1e-12):
-            raise ValueError(
-                f"sensor joint {weld_joint_name}: must be a weld joint whose child frame is the child body's frame"
+        self._joint_indices = []
+        for weld_joint_name in sensors.values():
+            joint = (
+                plant.GetJointByName(weld_joint_name) if model is None else plant.GetJointByName(weld_joint_name, model)
             )
-        self._joint_index = int(joint.index())
+            X_CJc = joint.frame_on_child().GetFixedPoseInBodyFrame()
+            if joint.type_name() != "weld" or not X_CJc.IsNearlyIdentity(1e-12):
+                raise ValueError(
+                    f"sensor joint {weld_joint_name}: must be a weld joint whose child frame is the child body's frame"
+                )
+            self._joint_indices.append(int(joint.index()))
         self._reaction_forces_port = self.DeclareAbstractInputPort(
             name="reaction_forces", model_value=AbstractValue.Make([SpatialForce()])
         )
-        self.DeclareVectorOutputPort(name="wrench_measured", size=6, calc=self._CalcWrench)
+        self._wrenches_cache = self.DeclareCacheEntry(
+            description="wrenches",
+            value_producer=ValueProducer(
+                allocate=AbstractValue.Make(np.zeros((len(sensors), 6))).Clone, calc=self._CalcWrenches
+            ),
+            prerequisites_of_calc={self._reaction_forces_port.ticket()},
+        )
+        for k, name in enumerate(sensors):
+            self.DeclareVectorOutputPort(
+                name=f"{name}_wrench_measured",
+                size=6,
+                calc=lambda context, output, k=k: output.SetFromVector(self._wrenches_cache.Eval(context)[k]),
+                prerequisites_of_calc={self._wrenches_cache.ticket()},
+            )
 
-    def _CalcWrench(self, context, output: BasicVector):
+    def _CalcWrenches(self, context, value):
         forces = self._reaction_forces_port.Eval(context)
-        F_CJc_Jc = forces[self._joint_index]
-        wrench = -np.concatenate([F_CJc_Jc.translational(), F_CJc_Jc.rotational()])
-        output.SetFromVector(wrench)
+        wrenches = np.empty((len(self._joint_indices), 6))
+        for k, index in enumerate(self._joint_indices):
+            F_CJc_Jc = forces[index]
+            wrenches[k, :3] = -F_CJc_Jc.translational()
+            wrenches[k, 3:] = -F_CJc_Jc.rotational()
+        value.set_value(wrenches)

@@ -93,6 +93,11 @@ class WholeBodyControllerParams:
     """Args of WholeBodyController."""
 
     period: float = 0.002
+    # The whole-body model update (Jacobians, the legs' Gauss-Newton IK step, the contact
+    # QP) runs every ``model_update_divider`` ticks (100 Hz by default); the ticks between
+    # run the sensing, the stabilizer and the command safety at the full rate, moving the
+    # legs with the IK's linear COM sensitivity and holding the last feedforward torque.
+    model_update_divider: int = 5
     # DCM feedback gain k_xi (dimensionless) and its COM correction limit (m).
     dcm_gain: float = 0.7
     velocity_time_constant: float = 0.01
@@ -104,7 +109,7 @@ class WholeBodyControllerParams:
     com_margin: float = 0.02
     # Where the COM rests relative to the support polygon's centre (m, x forward): the
     # reset posture's COM is 2.7 cm ahead of the sole centres, which keeps it still.
-    com_offset_x: float = 0.027
+    com_offset_x: float = 0.005
     # Natural frequency (rad/s) of the critically damped filter on the static COM target.
     com_filter_frequency: float = 3.0
     # Low-pass time constant of the hand force estimate (s) and the limit of the COM overwrite (m).
@@ -152,6 +157,14 @@ class _WbcState:
     com_velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))
     com_static_velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))
     status: WbcStatus = field(default_factory=WbcStatus)
+    # Multirate bookkeeping: tick counter, the leg angles and COM target of the last model
+    # update, the legs' sensitivity to the COM target there (12 x 2), the held feedforward.
+    tick: int = 0
+    ik_q_leg: np.ndarray | None = None
+    ik_c_target: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    ik_com_gain: np.ndarray | None = None
+    u: np.ndarray | None = None
+    qp_ok: bool = True
 
     def __deepcopy__(self, memo):
         # Drake copies abstract state with deepcopy on every update. The controller
@@ -160,6 +173,18 @@ class _WbcState:
         twin = copy.copy(self)
         twin.status = copy.copy(self.status)
         return twin
+
+
+_NO_LOAD = np.zeros(3)
+
+
+def _Moved(X: RigidTransform, X_held: RigidTransform, distance: float = 2e-4, angle: float = 1e-3) -> bool:
+    """Whether a foot's measured pose left its held place (xy, yaw) by more than the tolerances."""
+    d = X.translation()[:2] - X_held.translation()[:2]
+    if d @ d > distance * distance:
+        return True
+    a, b = X.rotation().matrix(), X_held.rotation().matrix()
+    return abs(math.atan2(a[1, 0], a[0, 0]) - math.atan2(b[1, 0], b[0, 0])) > angle
 
 
 def _MinimumJerk(s: float) -> float:
@@ -427,10 +452,6 @@ class WholeBodyController(LeafSystem):
         feet_meas = [f.CalcPoseInWorld(meas) for f in self._feet]
         p_com = plant.CalcCenterOfMassPositionInWorld(meas)
         v_com = plant.CalcCenterOfMassTranslationalVelocityInWorld(meas)
-        W = self._W
-        J_feet = [
-            plant.CalcJacobianSpatialVelocity(meas, JacobianWrtVariable.kV, f, np.zeros(3), W, W) for f in self._feet
-        ]
         X_WPelvis = self._pelvis.EvalPoseInWorld(meas)
 
         # --- Foot sensors: ZMP and which feet carry weight.
@@ -458,9 +479,11 @@ class WholeBodyController(LeafSystem):
         # yaw), flat at the height latched when they landed. The IK then never commands
         # the feet against each other, whose steady push would make them creep (SAP's
         # regularized friction) and leave the model's base off the real one.
+        # A foot is re-latched only when it has moved (0.2 mm, 1 mrad), so that the
+        # support polygon and the quantities built on it are rebuilt only then.
         held = list(s.X_WFoot_held)
         for k in range(2):
-            if supports[k] and loaded[k]:
+            if supports[k] and loaded[k] and _Moved(feet_meas[k], held[k]):
                 held[k] = _LevelPose(feet_meas[k], s.X_WFoot_held[k].translation()[2])
         s.X_WFoot_held = held
         support_feet = [s.X_WFoot_held[k] for k in range(2) if supports[k]]
@@ -470,8 +493,11 @@ class WholeBodyController(LeafSystem):
         c_nominal = self._NominalCom(s, now)
         p0 = np.array([c_nominal[0], c_nominal[1], np.mean([X.translation()[2] for X in support_feet])])
         # Hand forces below the deadband are sensor noise and sway, not a load.
-        loads = [f if np.linalg.norm(f) > p.hand_force_deadband else np.zeros(3) for f in s.hand_forces]
-        moment = sum(np.cross(hands_W[k].translation() - p0, loads[k]) for k in range(2))
+        loads = [f if f @ f > p.hand_force_deadband**2 else _NO_LOAD for f in s.hand_forces]
+        moment = np.zeros(3)
+        for k in range(2):
+            if loads[k] is not _NO_LOAD:
+                moment += np.cross(hands_W[k].translation() - p0, loads[k])
         mg = self._mass * G
         c_load = np.clip(np.array([-moment[1] / mg, moment[0] / mg]), -p.load_offset_limit, p.load_offset_limit)
         omega = math.sqrt(G / max(p_com[2] - p0[2], 0.3))
@@ -502,17 +528,30 @@ class WholeBodyController(LeafSystem):
         s.com_static = c_static
         s.com_command = c_target
 
-        # --- Inverse kinematics: support feet held, COM, pelvis (item 3).
-        q_leg = self._SolveLegs(s, q_cmd, mode, supports, c_target, J_feet, now)
+        # --- Inverse kinematics: support feet held, COM, pelvis (item 3). Between model
+        # updates the legs follow the COM target through the IK's linear sensitivity.
+        full = s.tick % max(1, p.model_update_divider) == 0 or s.ik_q_leg is None
+        s.tick += 1
+        if full:
+            q_leg = self._SolveLegs(s, q_cmd, mode, supports, c_target, now)
+        else:
+            q_leg = s.ik_q_leg + s.ik_com_gain @ (c_target - s.ik_c_target)
         q_target = q_cmd.copy()
         q_target[self._leg_joints] = q_leg
         q_target = np.clip(q_target, self._lower, self._upper)
         q_target = s.q_target + np.clip(q_target - s.q_target, -self._max_step, self._max_step)
         s.q_target = q_target
 
-        # --- Contact forces and joint torques (item 4).
-        u, qp_ok = self._Feedforward(meas, s.X_WFoot_held, J_feet, hands_W, s.hand_forces, supports)
-        s.status.qp_success = qp_ok
+        # --- Contact forces and joint torques (item 4), at the model-update rate.
+        if full:
+            W = self._W
+            J_feet = [
+                plant.CalcJacobianSpatialVelocity(meas, JacobianWrtVariable.kV, f, np.zeros(3), W, W)
+                for f in self._feet
+            ]
+            s.u, s.qp_ok = self._Feedforward(meas, s.X_WFoot_held, J_feet, hands_W, s.hand_forces, supports)
+        u = s.u
+        s.status.qp_success = s.qp_ok
 
         # --- Fall flag.
         tilt = math.acos(min(1.0, max(-1.0, X_WPelvis.rotation().matrix()[2, 2])))
@@ -533,7 +572,7 @@ class WholeBodyController(LeafSystem):
         state.get_mutable_discrete_state(self._u_index).set_value(u)
         state.get_mutable_discrete_state(self._estimates_index).set_value(
             np.concatenate(
-                [p_com, np.nan_to_num(zmp, nan=0.0), [float(supports[0]), float(supports[1])], [float(fell)]]
+                [p_com, zmp if zmp[0] == zmp[0] else _NO_LOAD, [float(supports[0]), float(supports[1]), float(fell)]]
             )
         )
         state.get_mutable_abstract_state(self._state_index).set_value(s)
@@ -591,14 +630,19 @@ class WholeBodyController(LeafSystem):
 
     def _Polygon(self, supports, held) -> ConvexPolygon:
         """The support polygon of the held feet, rebuilt only when they change."""
-        key = (supports, tuple(tuple(np.round(X.GetAsMatrix34().ravel(), 9)) for X in held))
-        if getattr(self, "_polygon_key", None) != key:
+        key = (tuple(supports), held[0], held[1])
+        cached = getattr(self, "_polygon_key", None)
+        if cached is None or cached[0] != key[0] or cached[1] is not key[1] or cached[2] is not key[2]:
             self._polygon_key = key
             self._polygon = ConvexPolygon(SupportPolygon([X for X, on in zip(held, supports, strict=True) if on]))
         return self._polygon
 
     def _DoubleCenter(self, s: _WbcState) -> np.ndarray:
-        return 0.5 * (self._RestPoint(s.X_WFoot_held[0]) + self._RestPoint(s.X_WFoot_held[1]))
+        cached = getattr(self, "_double_center_key", None)
+        if cached is None or cached[0] is not s.X_WFoot_held[0] or cached[1] is not s.X_WFoot_held[1]:
+            self._double_center_key = (s.X_WFoot_held[0], s.X_WFoot_held[1])
+            self._double_center = 0.5 * (self._RestPoint(s.X_WFoot_held[0]) + self._RestPoint(s.X_WFoot_held[1]))
+        return self._double_center
 
     def _NominalCom(self, s: _WbcState, now: float) -> np.ndarray:
         if s.phase == "double":
@@ -615,7 +659,7 @@ class WholeBodyController(LeafSystem):
         return (True, True)
 
     # --------------------------------------------------------------------- IK
-    def _SolveLegs(self, s: _WbcState, q_cmd, mode: ContactMode, supports, c_target, J_feet_measured, now):
+    def _SolveLegs(self, s: _WbcState, q_cmd, mode: ContactMode, supports, c_target, now):
         p = self._params
         plant, j = self._plant, self._joints
         ik = self._ik
@@ -672,7 +716,13 @@ class WholeBodyController(LeafSystem):
         e = np.concatenate(errors)
         w = np.concatenate(weights)
         H = J.T @ (w[:, None] * J) + p.ik_damping * np.eye(J.shape[1])
-        dv = np.linalg.solve(H, J.T @ (w * e))
+        # One solve for the step and for the step's sensitivity to the COM target (the
+        # COM rows are rows 12-13 of J): d(dv)/d(c_target) = H^-1 J_com^T w_com.
+        rhs = np.column_stack([J.T @ (w * e), J[12:14].T * p.com_weight])
+        solution = np.linalg.solve(H, rhs)
+        dv = solution[:, 0]
+        s.ik_com_gain = solution[6:, 1:3]
+        s.ik_c_target = np.asarray(c_target, dtype=float).copy()
         # Apply the step: floating base (angular, linear in world) and leg joints.
         base = j.floating_q
         quat_q = q[base.start : base.start + 4]
@@ -683,7 +733,8 @@ class WholeBodyController(LeafSystem):
         legs_q = j.q_index[self._leg_joints]
         q[legs_q] = np.clip(q[legs_q] + dv[6:], self._lower[self._leg_joints], self._upper[self._leg_joints])
         s.ik_q = q
-        return q[legs_q]
+        s.ik_q_leg = q[legs_q].copy()
+        return s.ik_q_leg
 
     def _SwingTarget(self, s: _WbcState, X_WCommanded: RigidTransform, now: float) -> RigidTransform:
         """The swing foot's target: blended from where it left the ground to its commanded
