@@ -141,6 +141,8 @@ class BalanceRecorder:
         self.com_margins, self.zmp_margins, self.single_time = [], [], 0.0
         self.first_status = None
         self.status = None
+        # Time series for plots (see TraceBalance).
+        self.trace = {key: [] for key in ("t", "p_WCom", "p_WZmp", "p_WCom_target", "polygon", "phase")}
 
     def Sample(self, root, dt: float):
         plant, robot = self._info.plant, self._info.robot
@@ -157,11 +159,17 @@ class BalanceRecorder:
                 loaded.append(X_WF)
         if len(loaded) == 1:
             self.single_time += dt
+        com = plant.CalcCenterOfMassPositionInWorld(plant_context, [robot])
+        polygon = SupportPolygon(loaded) if loaded else np.zeros((0, 2))
+        self.trace["t"].append(root.get_time())
+        self.trace["p_WCom"].append(com.copy())
+        self.trace["p_WZmp"].append(np.array(status.p_WZmp, dtype=float))
+        self.trace["p_WCom_target"].append(np.array(status.p_WCom_target, dtype=float))
+        self.trace["polygon"].append(polygon)
+        self.trace["phase"].append(status.phase)
         if not loaded:
             self.com_margins.append(-1.0)  # airborne: no support at all
             return
-        polygon = SupportPolygon(loaded)
-        com = plant.CalcCenterOfMassPositionInWorld(plant_context, [robot])
         self.com_margins.append(SignedMargin(com[:2], polygon))
         if np.all(np.isfinite(status.p_WZmp)):
             self.zmp_margins.append(SignedMargin(status.p_WZmp[:2], polygon))
@@ -179,6 +187,31 @@ class BalanceRecorder:
             "com_offset_load_m": [float(v) for v in status.com_offset_load],
             "robot_com_shift_x_m": float(status.p_WCom[0] - self.first_status.p_WCom[0]),
         }
+
+
+def TraceBalance(scenario: Scenario, duration: float | None = None, every: float = 0.02) -> dict:
+    """Runs a WholeBodyController scenario and returns its balance time series:
+    ``t`` (N,), the robot's true ``p_WCom``, the WBC's measured ``p_WZmp`` and its
+    ``p_WCom_target`` (N, 3), the support ``polygon`` (list of (k, 2) vertex arrays of
+    the loaded feet), the WBC ``phase`` (list of str), and ``metrics`` (as in the JSON)."""
+    if scenario.controller.kind != "wbc":
+        raise ValueError(f"scenario '{scenario.name}': TraceBalance needs controller.kind 'wbc'")
+    duration = scenario.duration_s if duration is None else float(duration)
+    diagram, info = MakeSimDiagram(scenario)
+    simulator = Simulator(diagram)
+    root = simulator.get_context()
+    recorder = BalanceRecorder(diagram, info)
+    t = 0.0
+    while t < duration - 1e-9:
+        t = min(duration, t + every)
+        simulator.AdvanceTo(t)
+        recorder.Sample(root, every)
+    trace = {
+        key: (np.array(v) if key in ("t", "p_WCom", "p_WZmp", "p_WCom_target") else v)
+        for key, v in recorder.trace.items()
+    }
+    trace["metrics"] = recorder.Metrics(root)
+    return trace
 
 
 def RunSimulation(

@@ -107,14 +107,18 @@ class WholeBodyControllerParams:
     zmp_integral_limit: float = 0.06
     # Keep the COM target this far inside the support polygon (m).
     com_margin: float = 0.02
-    # Where the COM rests relative to the support polygon's centre (m, x forward): the
-    # reset posture's COM is 2.7 cm ahead of the sole centres, which keeps it still.
-    com_offset_x: float = 0.005
+    # Where the COM rests relative to the support polygon's centre (m, x forward). The
+    # reset posture's COM is 2.7 cm ahead of the sole centres; resting a little behind
+    # it leaves more room in front for pushes from behind (toes 11.5 cm ahead), and
+    # the settling move back at start stays under a centimetre.
+    com_offset_x: float = 0.02
     # Natural frequency (rad/s) of the critically damped filter on the static COM target.
-    com_filter_frequency: float = 3.0
+    com_filter_frequency: float = 2.0
     # Low-pass time constant of the hand force estimate (s) and the limit of the COM overwrite (m).
-    hand_force_time_constant: float = 0.5
+    hand_force_time_constant: float = 1.0
     hand_force_deadband: float = 15.0
+    # Time constant (s) of the hand force estimate used by the feedforward torques.
+    hand_force_fast_time_constant: float = 0.02
     load_offset_limit: float = 0.12
     # Support changes.
     com_shift_time: float = 1.0
@@ -151,6 +155,9 @@ class _WbcState:
     swing_from: RigidTransform | None = None
     zmp_integral: np.ndarray = field(default_factory=lambda: np.zeros(2))
     hand_forces: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))
+    # The same, lightly filtered and started at the first reading: the feedforward
+    # carries the hands' actual load at once, while the COM plan follows the slow one.
+    hand_forces_fast: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))
     # The rate-limited static COM target and the last COM target given to the IK (xy).
     com_static: np.ndarray = field(default_factory=lambda: np.zeros(2))
     com_command: np.ndarray = field(default_factory=lambda: np.zeros(2))
@@ -470,6 +477,9 @@ class WholeBodyController(LeafSystem):
             if np.all(np.isfinite(f_env)):
                 s.hand_forces = s.hand_forces.copy()
                 s.hand_forces[k] = (1 - alpha) * s.hand_forces[k] + alpha * f_env
+                a = min(1.0, p.period / p.hand_force_fast_time_constant) if s.tick > 0 else 1.0
+                s.hand_forces_fast = s.hand_forces_fast.copy()
+                s.hand_forces_fast[k] = (1 - a) * s.hand_forces_fast[k] + a * f_env
 
         # --- Support phase machine.
         mode: ContactMode = self._contact_mode_port.Eval(context)
@@ -549,7 +559,7 @@ class WholeBodyController(LeafSystem):
                 plant.CalcJacobianSpatialVelocity(meas, JacobianWrtVariable.kV, f, np.zeros(3), W, W)
                 for f in self._feet
             ]
-            s.u, s.qp_ok = self._Feedforward(meas, s.X_WFoot_held, J_feet, hands_W, s.hand_forces, supports)
+            s.u, s.qp_ok = self._Feedforward(meas, s.X_WFoot_held, J_feet, hands_W, s.hand_forces_fast, supports)
         u = s.u
         s.status.qp_success = s.qp_ok
 
@@ -690,8 +700,32 @@ class WholeBodyController(LeafSystem):
         support_z = np.mean([s.X_WFoot_held[k].translation()[2] for k in range(2) if supports[k]])
         pelvis_z = support_z + height
 
+        J, e, w = self._IkTerms(ik, targets, supports, c_target, yaw_R, pelvis_z)
+        H = J.T @ (w[:, None] * J) + p.ik_damping * np.eye(J.shape[1])
+        # One solve for the step and for the step's sensitivity to the COM target (the
+        # COM rows are rows 12-13 of J): d(dv)/d(c_target) = H^-1 J_com^T w_com.
+        rhs = np.column_stack([J.T @ (w * e), J[12:14].T * p.com_weight])
+        solution = np.linalg.solve(H, rhs)
+        dv = solution[:, 0]
+        s.ik_com_gain = solution[6:, 1:3]
+        s.ik_c_target = np.asarray(c_target, dtype=float).copy()
+        q = self._StepPositions(q, dv)
+        s.ik_q = q
+        s.ik_q_leg = q[j.q_index[self._leg_joints]].copy()
+        return s.ik_q_leg
+
+    def _IkTerms(self, ik, targets, supports, c_target, R_WPelvis_target, pelvis_z):
+        r"""The legs' IK tasks at the positions in context ``ik``: stacked Jacobian J
+        (columns: floating-base angular and linear velocity in the world, then the 12 leg
+        joints), error e (target minus current; rotations as axis-angle vectors) and
+        weights w, so that the Gauss-Newton step is
+        :math:`\min_{dv} \|J\,dv - e\|^2_W` and ``_StepPositions`` applies it.
+        Rows: feet (6 each, [rotation; translation]), COM xy (2), pelvis rotation (3)
+        and height (1). The rotation rows take the small-error form
+        :math:`d \log(R_t R^T) / d\omega \approx -I` (exact at zero error, where the
+        held feet and the upright pelvis keep them); the others are exact."""
+        p, plant, W = self._params, self._plant, self._W
         rows, errors, weights = [], [], []
-        W = self._W
         for k in range(2):
             X = self._feet[k].CalcPoseInWorld(ik)
             J = plant.CalcJacobianSpatialVelocity(ik, JacobianWrtVariable.kV, self._feet[k], np.zeros(3), W, W)
@@ -703,38 +737,31 @@ class WholeBodyController(LeafSystem):
         c_ik = plant.CalcCenterOfMassPositionInWorld(ik)
         J_com = plant.CalcJacobianCenterOfMassTranslationalVelocity(ik, JacobianWrtVariable.kV, W, W)
         rows.append(J_com[:2, self._ik_columns])
-        errors.append(c_target - c_ik[:2])
+        errors.append(np.asarray(c_target) - c_ik[:2])
         weights.append(np.full(2, p.com_weight))
         X_WP = self._pelvis.EvalPoseInWorld(ik)
         J_pelvis = np.zeros((4, len(self._ik_columns)))
         J_pelvis[0:3, 0:3] = np.eye(3)  # floating-base angular velocity (world)
-        J_pelvis[3, 5] = 1.0  # floating-base z velocity
+        J_pelvis[3, 5] = 1.0  # floating-base z velocity (world)
         rows.append(J_pelvis)
-        errors.append(np.r_[_RotationError(yaw_R, X_WP.rotation()), pelvis_z - X_WP.translation()[2]])
+        errors.append(np.r_[_RotationError(R_WPelvis_target, X_WP.rotation()), pelvis_z - X_WP.translation()[2]])
         weights.append(np.full(4, p.pelvis_weight))
-        J = np.vstack(rows)
-        e = np.concatenate(errors)
-        w = np.concatenate(weights)
-        H = J.T @ (w[:, None] * J) + p.ik_damping * np.eye(J.shape[1])
-        # One solve for the step and for the step's sensitivity to the COM target (the
-        # COM rows are rows 12-13 of J): d(dv)/d(c_target) = H^-1 J_com^T w_com.
-        rhs = np.column_stack([J.T @ (w * e), J[12:14].T * p.com_weight])
-        solution = np.linalg.solve(H, rhs)
-        dv = solution[:, 0]
-        s.ik_com_gain = solution[6:, 1:3]
-        s.ik_c_target = np.asarray(c_target, dtype=float).copy()
-        # Apply the step: floating base (angular, linear in world) and leg joints.
+        return np.vstack(rows), np.concatenate(errors), np.concatenate(weights)
+
+    def _StepPositions(self, q: np.ndarray, dv: np.ndarray) -> np.ndarray:
+        """Applies an IK step dv (see ``_IkTerms``) to the plant positions q: the base
+        rotates by exp([dv_0:3]x) in the world and translates by dv_3:6, the legs add
+        dv_6: (clamped to their limits)."""
+        j = self._joints
+        q = np.array(q, dtype=float)
         base = j.floating_q
-        quat_q = q[base.start : base.start + 4]
-        R = RotationMatrix(_Quaternion(quat_q))
+        R = RotationMatrix(_Quaternion(q[base.start : base.start + 4]))
         R_new = RotationMatrix(_AngleAxisMatrix(dv[0:3])) @ R
         q[base.start : base.start + 4] = R_new.ToQuaternion().wxyz()
         q[base.start + 4 : base.stop] += dv[3:6]
         legs_q = j.q_index[self._leg_joints]
         q[legs_q] = np.clip(q[legs_q] + dv[6:], self._lower[self._leg_joints], self._upper[self._leg_joints])
-        s.ik_q = q
-        s.ik_q_leg = q[legs_q].copy()
-        return s.ik_q_leg
+        return q
 
     def _SwingTarget(self, s: _WbcState, X_WCommanded: RigidTransform, now: float) -> RigidTransform:
         """The swing foot's target: blended from where it left the ground to its commanded

@@ -51,3 +51,21 @@ def test_non_finite_commands_do_not_topple_the_robot():
     assert rejected[-1] > 0  # the NaN window (1.0-1.5 s) was seen and rejected
     pelvis = np.array([p for _, p, _ in log])
     assert np.max(np.abs(pelvis[:, 2] - 1.0185)) < 0.01
+
+
+@pytest.mark.slow
+def test_one_leg_switches_once_each_way_and_stands_on_the_right_foot():
+    result = RunSimulation(LoadScenario("one_leg"))
+    assert not result["fell"]
+    assert result["mode_switches"] == 2  # to one leg and back, no chatter
+    assert result["single_support_s"] > 9.5
+    assert result["com_margin_min_m"] > 0.0
+
+
+@pytest.mark.slow
+def test_holding_16_kg_in_front_moves_the_com_back_and_keeps_the_zmp_inside():
+    result = RunSimulation(LoadScenario("hold_load"))
+    assert not result["fell"]
+    assert result["com_offset_load_m"][0] < -0.03  # the WBC's overwrite opposes the load
+    assert result["robot_com_shift_x_m"] < -0.03  # and the robot's own COM went back
+    assert result["zmp_margin_min_m"] >= 0.0

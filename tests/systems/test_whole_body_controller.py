@@ -16,14 +16,21 @@ def standing():
     return joints, q0, x0
 
 
-def _Fixed(dut, q_command, x, mode, hand_z=-2.2 * 9.81, foot_z=570.0):
+def _Fixed(dut, q_command, x, mode, hand_load=0.0, foot_z=570.0):
+    """Fixed inputs: the ankles read ``foot_z`` each; the wrists read the hand's own weight
+    (2.2 kg) plus ``hand_load`` newtons pulling down, in their (turned) sensor frames."""
     context = dut.CreateDefaultContext()
     dut.GetInputPort("q_command").FixValue(context, q_command)
     dut.GetInputPort("contact_mode").FixValue(context, mode)
     dut.GetInputPort("state").FixValue(context, x)
-    for side in ("left", "right"):
+    plant = dut._plant
+    plant_context = plant.CreateDefaultContext()
+    plant.SetPositionsAndVelocities(plant_context, x)
+    for k, side in enumerate(("left", "right")):
         dut.GetInputPort(f"{side}_ankle_wrench_measured").FixValue(context, np.r_[0, 0, foot_z, 0, 0, 0])
-        dut.GetInputPort(f"{side}_wrist_wrench_measured").FixValue(context, np.r_[0, 0, hand_z, 0, 0, 0])
+        R_WS = dut._hand_bodies[k].EvalPoseInWorld(plant_context).rotation().matrix()
+        f_W = np.array([0.0, 0.0, -(2.2 * 9.81 + hand_load)])
+        dut.GetInputPort(f"{side}_wrist_wrench_measured").FixValue(context, np.r_[R_WS.T @ f_W, 0, 0, 0])
     return context
 
 
@@ -78,3 +85,76 @@ def test_commands_are_clamped_to_joint_limits(standing):
     assert q_target[elbow] >= joints.lower[elbow]
     assert q_target[elbow] == pytest.approx(joints.lower[elbow] + dut.params.joint_limit_margin)
     assert dut.GetOutputPort("status").Eval(context).clamped_joints == 1
+
+
+def _IkSetup(standing):
+    from pydrake.math import RigidTransform, RotationMatrix
+
+    joints, q0, x0 = standing
+    dut = WholeBodyController(q0, x0)
+    plant = dut._plant
+    ik = plant.CreateDefaultContext()
+    rng = np.random.default_rng(3)
+    q = x0[: plant.num_positions()].copy()
+    legs = joints.q_index[dut._leg_joints]
+    q[legs] += rng.uniform(-0.1, 0.1, legs.size)
+    # A tilted, shifted base so that no Jacobian column is trivially axis-aligned.
+    base = joints.floating_q
+    R = RotationMatrix.MakeXRotation(0.1) @ RotationMatrix.MakeYRotation(-0.05) @ RotationMatrix.MakeZRotation(0.2)
+    q[base.start : base.start + 4] = R.ToQuaternion().wxyz()
+    q[base.start + 4 : base.stop] += [0.02, -0.01, 0.03]
+    targets = [RigidTransform(RotationMatrix.MakeZRotation(0.1), [0.0, 0.1, 0.0]), RigidTransform([0.05, -0.1, 0.02])]
+    args = ([True, True], np.array([0.02, 0.0]), RotationMatrix.MakeZRotation(0.05), 1.0)
+    return dut, plant, ik, q, targets, args
+
+
+def test_ik_jacobian_matches_finite_differences_of_the_errors(standing):
+    """Exact where the rotation errors vanish (the IK's rotation rows use the small-error
+    form d log(R_t R^T) / d omega = -I); the position, COM and height rows at any error."""
+    from pydrake.math import RigidTransform
+
+    dut, plant, ik, q, targets, args = _IkSetup(standing)
+    plant.SetPositions(ik, q)
+    # Rotation targets at the current orientations, positions away from the current ones.
+    targets = [
+        RigidTransform(f.CalcPoseInWorld(ik).rotation(), target.translation())
+        for f, target in zip(dut._feet, targets, strict=True)
+    ]
+    args = (args[0], args[1], dut._pelvis.EvalPoseInWorld(ik).rotation(), args[3])
+    J, e, _ = dut._IkTerms(ik, targets, *args)
+    rng = np.random.default_rng(0)
+    eps = 1e-6
+    for _ in range(5):
+        dv = rng.normal(size=J.shape[1])
+        plant.SetPositions(ik, dut._StepPositions(q, eps * dv))
+        _, e_plus, _ = dut._IkTerms(ik, targets, *args)
+        # e = target - current, so a step dv changes it by -J dv (to first order).
+        np.testing.assert_allclose((e_plus - e) / eps, -J @ dv, atol=2e-4 * np.linalg.norm(dv))
+    # Column by column, too (each base axis and each leg joint).
+    for col in range(J.shape[1]):
+        dv = np.zeros(J.shape[1])
+        dv[col] = eps
+        plant.SetPositions(ik, dut._StepPositions(q, dv))
+        _, e_plus, _ = dut._IkTerms(ik, targets, *args)
+        np.testing.assert_allclose((e_plus - e) / eps, -J[:, col], atol=2e-4)
+
+
+def test_between_model_updates_the_legs_follow_the_ik_com_sensitivity(standing):
+    """The 500 Hz ticks move the legs by ik_com_gain @ (c - c_last): that gain must be the
+    derivative of the Gauss-Newton leg step with respect to the COM target."""
+    dut, plant, ik, q, targets, (supports, c_target, R_pelvis, z) = _IkSetup(standing)
+    plant.SetPositions(ik, q)
+    p = dut.params
+
+    def LegStep(c):
+        J, e, w = dut._IkTerms(ik, targets, supports, c, R_pelvis, z)
+        H = J.T @ (w[:, None] * J) + p.ik_damping * np.eye(J.shape[1])
+        rhs = np.column_stack([J.T @ (w * e), J[12:14].T * p.com_weight])
+        solution = np.linalg.solve(H, rhs)
+        return solution[6:, 0], solution[6:, 1:3]
+
+    step, gain = LegStep(c_target)
+    delta = np.array([0.004, -0.003])
+    step_moved, _ = LegStep(c_target + delta)
+    np.testing.assert_allclose(step_moved - step, gain @ delta, atol=1e-9)
+    assert np.linalg.norm(gain @ delta) > 1e-3  # the COM target does move the legs
