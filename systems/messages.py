@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.math import RigidTransform
+from pydrake.math import RigidTransform, RotationMatrix
 
 # Contact modes of the Foot Step Commander.
 DOUBLE_SUPPORT = "double"
@@ -68,3 +68,105 @@ class WbcStatus:
     com_offset_load: np.ndarray = field(default_factory=lambda: np.zeros(2))
     # Feet carrying weight according to the ankle sensors (left, right).
     feet_loaded: tuple[bool, bool] = (True, True)
+
+
+# End-effector names used by the pose generators (keys of EndEffectorTargets.X_W and
+# PoseSolution.wrenches); their frames are models/jaxon END_EFFECTOR_FRAMES.
+END_EFFECTORS = ("right_hand", "left_hand", "right_foot", "left_foot")
+
+
+@dataclass
+class EndEffectorTargets:
+    """World-frame targets from the TargetPoseGenerator for the pose generators.
+
+    ``X_W`` maps each name of ``END_EFFECTORS`` to the desired pose of its frame
+    (RightHand, LeftHand, RightFoot, LeftFoot). ``R_WHead`` / ``R_WRoot`` are the
+    head (camera) and root (pelvis) orientation targets, weighted lightly by the OPG.
+    ``fixed`` names the links held at their latched pose. ``valid`` is False until
+    the generator has latched its start poses (consumers then hold their posture).
+    """
+
+    X_W: dict[str, RigidTransform] = field(default_factory=dict)
+    R_WHead: RotationMatrix = field(default_factory=RotationMatrix)
+    R_WRoot: RotationMatrix = field(default_factory=RotationMatrix)
+    fixed: tuple[str, ...] = ()
+    valid: bool = False
+    # Bumped on every (re)start latch, so downstream generators can re-latch too.
+    epoch: int = 0
+    time: float = 0.0
+
+
+@dataclass
+class PoseSolution:
+    """A whole-body posture from a pose generator (OPG or HFPG), with its status.
+
+    ``q`` holds the joint angles in wbil's joint order (models/jaxon JOINT_NAMES,
+    fingers included); ``X_WPelvis`` the floating base. ``wrenches`` maps each end
+    effector carrying a contact or exerted wrench to its 6-vector [torque; force]
+    in the world frame, about the end-effector frame's origin, as applied *to the
+    robot* by the environment. When ``held`` is True the posture is the last good
+    one, kept because this tick failed; ``status`` says why.
+    """
+
+    q: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    X_WPelvis: RigidTransform = field(default_factory=RigidTransform)
+    wrenches: dict[str, np.ndarray] = field(default_factory=dict)
+    contact_links: tuple[str, ...] = ("left_foot", "right_foot")
+    success: bool = False
+    held: bool = False
+    status: str = "no solution yet"
+    solver: str = ""
+    iterations: int = 0
+    solve_ms: float = 0.0
+    failures: int = 0
+    time: float = 0.0
+
+
+# Button order of OperatorState.buttons: the left controller's buttons 1-5 (Lb-1 ..
+# Lb-5), then the right controller's (Rb-1 .. Rb-5), as named in the paper's button table.
+OPERATOR_BUTTONS = tuple(f"Lb-{i}" for i in range(1, 6)) + tuple(f"Rb-{i}" for i in range(1, 6))
+
+
+@dataclass
+class OperatorState:
+    """What TABLIS measures of the operator (the TablisSource's output).
+
+    ``X_C`` maps each name of ``END_EFFECTORS`` to the operator's end-effector pose
+    (hand tips and feet, jaxon_facts.md "TABLIS") in the cockpit frame C: a frame
+    fixed to the cockpit, z up, x forward from the seated operator. Only
+    displacements from a latched start matter downstream, so C's origin is free.
+    """
+
+    X_C: dict[str, RigidTransform] = field(default_factory=dict)
+    # Trigger values (left, right) of the hand controllers, 0 (released) .. 1 (pulled).
+    triggers: tuple[float, float] = (0.0, 0.0)
+    # Ten buttons, pressed = True, in the order of OPERATOR_BUTTONS.
+    buttons: tuple[bool, ...] = (False,) * 10
+    # Time (s) the operator was measured.
+    time: float = 0.0
+    # False while the device streams nothing usable (not connected, calibrating).
+    valid: bool = False
+
+
+@dataclass
+class TablisCommand:
+    """What the TABLIS interface tells the TargetPoseGenerator (and HFPG) from the buttons.
+
+    Restart requests are a counter rather than a flag so that a request survives
+    sample-and-hold between systems running at different rates: every increment is
+    one request, however many ticks it stays visible.
+    """
+
+    # Number of start/restart requests so far (Rb-1); each increment re-latches the
+    # operator's and the robot's start poses.
+    restart_count: int = 0
+    # Control paused (Lb-1): the targets hold still while the operator moves.
+    paused: bool = False
+    # Names of END_EFFECTORS whose targets are held where they are, ignoring the operator.
+    fixed: tuple[str, ...] = ()
+    # Rotates the operator's frame: operator displacements and rotations are turned by
+    # this rotation before they are applied to the robot (for easier maneuvering).
+    rotation: RotationMatrix = field(default_factory=RotationMatrix)
+    # Finger joint angles (rad), 12-vector in wbil's finger order (models/jaxon
+    # HAND_JOINT_NAMES: right hand then left hand), from the triggers.
+    q_fingers: np.ndarray = field(default_factory=lambda: np.zeros(12))

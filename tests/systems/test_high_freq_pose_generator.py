@@ -1,0 +1,362 @@
+import time
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.systems.analysis import Simulator
+from wbil.models.jaxon import (
+    END_EFFECTOR_FRAMES,
+    HAND_JOINT_NAMES,
+    JOINT_NAMES,
+    MakeControllerPlant,
+    ResetPosture,
+    RobotJoints,
+)
+from wbil.systems.high_freq_pose_generator import (
+    UPPER_BODY_JOINT_NAMES,
+    HighFreqPoseGenerator,
+    HighFreqPoseGeneratorParams,
+)
+from wbil.systems.messages import EndEffectorTargets, PoseSolution
+
+HANDS = ("right_hand", "left_hand")
+LEG_AND_BASE = [i for i, name in enumerate(JOINT_NAMES) if "LEG" in name]
+UPPER = [JOINT_NAMES.index(name) for name in UPPER_BODY_JOINT_NAMES]
+FINGERS = [JOINT_NAMES.index(name) for name in HAND_JOINT_NAMES]
+X_WPELVIS = RigidTransform(RollPitchYaw(0.0, 0.1, 0.6), [1.0, -2.0, 0.95])
+
+
+class _Robot:
+    """Forward kinematics on the full robot plant, independent of the HFPG's private plant."""
+
+    def __init__(self):
+        self.plant, self.model = MakeControllerPlant()
+        self.joints = RobotJoints(self.plant, self.model)
+        self.context = self.plant.CreateDefaultContext()
+
+    def Poses(self, q_joints, X_WPelvis):
+        q = self.joints.SetJointPositions(self.joints.ResetPositions(X_WPelvis=X_WPelvis), q_joints)
+        self.plant.SetPositions(self.context, q)
+        poses = {h: self.plant.GetFrameByName(END_EFFECTOR_FRAMES[h]).CalcPoseInWorld(self.context) for h in HANDS}
+        for foot in ("right_foot", "left_foot"):
+            poses[foot] = self.plant.GetFrameByName(END_EFFECTOR_FRAMES[foot]).CalcPoseInWorld(self.context)
+        R_WHead = self.plant.GetBodyByName("HEAD_LINK1").body_frame().CalcPoseInWorld(self.context).rotation()
+        return poses, R_WHead
+
+
+ROBOT = _Robot()
+
+
+def _Reset():
+    reset = ResetPosture()
+    return np.array([reset[name] for name in JOINT_NAMES])
+
+
+def _Opg(q=None, X_WPelvis=X_WPELVIS, **kwargs):
+    q = _Reset() if q is None else q
+    return PoseSolution(q=np.asarray(q, dtype=float), X_WPelvis=X_WPelvis, success=True, status="opg", **kwargs)
+
+
+def _TargetsFrom(q_joints, X_WPelvis=X_WPELVIS, epoch=1):
+    poses, R_WHead = ROBOT.Poses(q_joints, X_WPelvis)
+    return EndEffectorTargets(X_W=poses, R_WHead=R_WHead, valid=True, epoch=epoch)
+
+
+def _OtherPosture():
+    """A reachable posture: trunk turned and bent, arms moved (within limits)."""
+    q = _Reset()
+    changes = {
+        "CHEST_JOINT1": 0.2,
+        "CHEST_JOINT2": -0.15,
+        "RARM_JOINT1": -0.5,
+        "RARM_JOINT4": -1.2,
+        "RARM_JOINT6": 0.3,
+        "LARM_JOINT1": -0.2,
+        "LARM_JOINT3": 0.4,
+        "LARM_JOINT4": -0.8,
+    }
+    for name, value in changes.items():
+        q[JOINT_NAMES.index(name)] = value
+    return q
+
+
+class _Harness:
+    def __init__(self, params=None, q_initial=None, fingers=None):
+        self.dut = HighFreqPoseGenerator(params, q_initial=q_initial)
+        self.context = self.dut.CreateDefaultContext()
+        self.simulator = Simulator(self.dut, self.context)
+        self.period = self.dut.params.period
+        self.ticks = 0
+        self.targets = EndEffectorTargets()
+        self.opg = PoseSolution()
+        self.fingers = fingers
+
+    def Tick(self, n=1):
+        self.dut.GetInputPort("targets").FixValue(self.context, self.targets)
+        self.dut.GetInputPort("opg_solution").FixValue(self.context, self.opg)
+        if self.fingers is not None:
+            self.dut.GetInputPort("q_fingers_commanded").FixValue(self.context, self.fingers)
+        if self.ticks == 0:
+            self.simulator.Initialize()
+        self.ticks += n
+        self.simulator.AdvanceTo((self.ticks - 0.5) * self.period)
+        return self.Command()
+
+    def Command(self):
+        return np.array(self.dut.GetOutputPort("q_command").Eval(self.context))
+
+    def Status(self):
+        return self.dut.GetOutputPort("status").Eval(self.context)
+
+
+def _HandErrors(q_command, X_WPelvis, targets):
+    poses, _ = ROBOT.Poses(q_command, X_WPelvis)
+    position = [np.linalg.norm(poses[h].translation() - targets.X_W[h].translation()) for h in HANDS]
+    rotation = [(targets.X_W[h].rotation().inverse() @ poses[h].rotation()).ToAngleAxis().angle() for h in HANDS]
+    return np.array(position), np.array(rotation)
+
+
+def test_ports():
+    dut = HighFreqPoseGenerator()
+    names = [dut.get_input_port(i).get_name() for i in range(dut.num_input_ports())]
+    assert names == ["targets", "opg_solution", "q_fingers_commanded"]
+    assert dut.GetInputPort("q_fingers_commanded").size() == 12
+    assert [dut.get_output_port(i).get_name() for i in range(dut.num_output_ports())] == ["q_command", "status"]
+    # A vector port of the whole-body command, as the WholeBodyController and FootStepCommander take it.
+    assert dut.GetOutputPort("q_command").size() == len(JOINT_NAMES) == 45
+
+
+def test_initial_posture_before_an_opg_solution():
+    q_initial = _Reset()
+    q_initial[JOINT_NAMES.index("RARM_JOINT4")] = -1.0
+    h = _Harness(q_initial=q_initial)
+    np.testing.assert_array_equal(h.Command(), q_initial)  # before any tick
+    h.targets = _TargetsFrom(_OtherPosture())
+    np.testing.assert_array_equal(h.Tick(2), q_initial)
+    status = h.Status()
+    assert "waiting" in status.status and not status.held and status.failures == 0
+
+
+def test_opg_posture_passes_through_before_valid_targets():
+    h = _Harness()
+    h.opg = _Opg(_OtherPosture())
+    np.testing.assert_array_equal(h.Tick(), _OtherPosture())
+    assert h.Status().success and "no valid targets" in h.Status().status
+
+
+def test_reaches_a_reachable_target_with_legs_and_base_from_the_opg():
+    q_opg = _Reset()
+    q_opg[LEG_AND_BASE] += np.linspace(-0.05, 0.05, len(LEG_AND_BASE))  # legs as the OPG bent them
+    h = _Harness()
+    h.opg = _Opg(q_opg)
+    h.targets = _TargetsFrom(_OtherPosture())
+    q = h.Tick()
+    status = h.Status()
+    assert status.success and not status.held, status.status
+    position, rotation = _HandErrors(q, X_WPELVIS, h.targets)
+    assert position.max() < 0.005, position
+    assert np.degrees(rotation.max()) < 2.0, rotation
+    # Legs and floating base are exactly the OPG's; the upper body moved.
+    np.testing.assert_array_equal(q[LEG_AND_BASE], q_opg[LEG_AND_BASE])
+    np.testing.assert_array_equal(status.X_WPelvis.GetAsMatrix4(), X_WPELVIS.GetAsMatrix4())
+    assert np.abs(q[UPPER] - q_opg[UPPER]).max() > 0.1
+    assert status.solver == "SNOPT" and status.solve_ms > 0.0
+    # Within the joint limits.
+    lower, upper = ROBOT.joints.lower, ROBOT.joints.upper
+    assert np.all(q >= lower - 1e-9) and np.all(q <= upper + 1e-9)
+
+
+def test_follows_a_moving_target_over_ticks():
+    h = _Harness()
+    h.opg = _Opg()
+    start, _ = ROBOT.Poses(_Reset(), X_WPELVIS)
+    for k in range(1, 8):
+        X_W = dict(start)
+        X_W["right_hand"] = RigidTransform(
+            start["right_hand"].rotation(), start["right_hand"].translation() + X_WPELVIS.rotation() @ [0.02 * k, 0, 0]
+        )
+        h.targets = EndEffectorTargets(X_W=X_W, R_WHead=ROBOT.Poses(_Reset(), X_WPELVIS)[1], valid=True, epoch=1)
+        position, _ = _HandErrors(h.Tick(), X_WPELVIS, h.targets)
+        assert position.max() < 0.005, (k, position)
+
+
+def test_fingers_merged_from_the_command_port():
+    fingers = np.linspace(0.1, 0.6, 12)
+    h = _Harness(fingers=fingers)
+    q_opg = _Reset()
+    q_opg[FINGERS] = 0.05
+    h.opg = _Opg(q_opg)
+    h.targets = _TargetsFrom(_Reset())
+    q = h.Tick()
+    lower, upper = ROBOT.joints.lower[FINGERS], ROBOT.joints.upper[FINGERS]
+    np.testing.assert_allclose(q[FINGERS], np.clip(fingers, lower, upper))
+    assert not np.allclose(q[FINGERS], q_opg[FINGERS])
+    # Non-finite finger commands keep the last fingers.
+    h.fingers = np.full(12, np.nan)
+    np.testing.assert_allclose(h.Tick()[FINGERS], np.clip(fingers, lower, upper))
+    assert "finger" in h.Status().status
+
+
+def test_fingers_are_the_opgs_when_the_port_is_unconnected():
+    h = _Harness()
+    q_opg = _Reset()
+    q_opg[FINGERS] = np.clip(0.3, ROBOT.joints.lower[FINGERS], ROBOT.joints.upper[FINGERS])
+    h.opg = _Opg(q_opg)
+    h.targets = _TargetsFrom(_OtherPosture())
+    np.testing.assert_array_equal(h.Tick()[FINGERS], q_opg[FINGERS])
+
+
+def test_unreachable_target_gives_the_closest_posture():
+    h = _Harness()
+    h.opg = _Opg()
+    targets = _TargetsFrom(_Reset())
+    X = targets.X_W["right_hand"]
+    far = X_WPELVIS.rotation() @ np.array([1.5, -0.3, 0.2])
+    targets.X_W["right_hand"] = RigidTransform(X.rotation(), X.translation() + far)
+    h.targets = targets
+    q = h.Tick()
+    status = h.Status()
+    assert not status.held, status.status
+    before, _ = _HandErrors(_Reset(), X_WPELVIS, targets)
+    after, _ = _HandErrors(q, X_WPELVIS, targets)
+    assert after[0] < before[0] - 0.2
+    # The closest posture reaches out straight at the target: the hand lies on the
+    # line from the shoulder to the target.
+    ROBOT.Poses(q, X_WPELVIS)
+    shoulder = ROBOT.plant.GetFrameByName("RARM_LINK1").CalcPoseInWorld(ROBOT.context).translation()
+    hand = ROBOT.plant.GetFrameByName(END_EFFECTOR_FRAMES["right_hand"]).CalcPoseInWorld(ROBOT.context).translation()
+    to_target, to_hand = targets.X_W["right_hand"].translation() - shoulder, hand - shoulder
+    cos = to_target @ to_hand / np.linalg.norm(to_target) / np.linalg.norm(to_hand)
+    assert np.degrees(np.arccos(min(cos, 1.0))) < 10.0
+    # The other hand still tracks its (reachable) target.
+    assert after[1] < 0.005
+
+
+@pytest.mark.parametrize("bad", ["nan_target", "missing_target", "nan_opg"])
+def test_non_finite_input_holds_the_last_good_command(bad):
+    h = _Harness()
+    h.opg = _Opg()
+    h.targets = _TargetsFrom(_OtherPosture())
+    good = h.Tick()
+    assert h.Status().success
+    if bad == "nan_target":
+        X = h.targets.X_W["left_hand"]
+        h.targets.X_W["left_hand"] = RigidTransform(X.rotation(), [np.nan, 0.0, 0.0])
+    elif bad == "missing_target":
+        del h.targets.X_W["right_hand"]
+    else:
+        q = _Reset()
+        q[3] = np.nan
+        h.opg = _Opg(q)
+    np.testing.assert_array_equal(h.Tick(2), good)
+    status = h.Status()
+    assert status.held and not status.success and status.failures == 2
+    assert "holding" in status.status and "not finite" in status.status
+    np.testing.assert_array_equal(status.q, good)
+    # Good input again: solves again.
+    h.opg = _Opg()
+    h.targets = _TargetsFrom(_OtherPosture())
+    h.Tick()
+    assert h.Status().success and not h.Status().held
+
+
+def test_solver_error_holds_and_does_not_raise():
+    h = _Harness()
+    h.opg = _Opg()
+    h.targets = _TargetsFrom(_OtherPosture())
+    good = h.Tick()
+
+    class _Broken:
+        def Solve(self, *args):
+            raise RuntimeError("solver exploded")
+
+    h.dut._solver = _Broken()
+    h.targets = _TargetsFrom(_Reset())
+    np.testing.assert_array_equal(h.Tick(), good)
+    status = h.Status()
+    assert status.held and "IK failed" in status.status and "solver exploded" in status.status
+
+
+def test_iteration_limit_uses_the_improved_iterate():
+    h = _Harness(HighFreqPoseGeneratorParams(major_iterations_limit=2))
+    h.opg = _Opg()
+    h.targets = _TargetsFrom(_OtherPosture())
+    q = h.Tick()
+    status = h.Status()
+    assert not status.held and not status.success and "iteration limit" in status.status
+    before, _ = _HandErrors(_Reset(), X_WPELVIS, h.targets)
+    after, _ = _HandErrors(q, X_WPELVIS, h.targets)
+    assert np.all(after < before)
+
+
+def test_warm_start_reduces_the_solve_time():
+    dut = HighFreqPoseGenerator()
+    q_nominal = _Reset()[UPPER]
+    targets = _TargetsFrom(_OtherPosture(), X_WPelvis=RigidTransform())
+    X_PHands = [targets.X_W[h] for h in HANDS]
+    first = dut.SolveUpperBody(X_PHands, targets.R_WHead, q_nominal, q_nominal)
+    assert first.success
+    # The next tick: the targets moved by a millimetre.
+    moved = [RigidTransform(X.rotation(), X.translation() + [0.001, 0.0, 0.0]) for X in X_PHands]
+    cold, warm = [], []
+    for _ in range(7):
+        start = time.perf_counter()
+        dut.SolveUpperBody(moved, targets.R_WHead, q_nominal, q_nominal)
+        cold.append(time.perf_counter() - start)
+        start = time.perf_counter()
+        result = dut.SolveUpperBody(moved, targets.R_WHead, q_nominal, first.q_upper)
+        warm.append(time.perf_counter() - start)
+        assert result.success and result.position_error.max() < 0.005
+    assert np.median(warm) < 0.7 * np.median(cold), (np.median(warm), np.median(cold))
+
+
+def test_periodic_update_is_a_zero_order_hold():
+    h = _Harness()
+    h.opg = _Opg()
+    h.targets = _TargetsFrom(_Reset())
+    h.Tick()
+    first = h.Command()
+    # New targets between ticks do not change the output until the next update.
+    h.targets = _TargetsFrom(_OtherPosture())
+    h.dut.GetInputPort("targets").FixValue(h.context, h.targets)
+    np.testing.assert_array_equal(h.Command(), first)
+    h.simulator.AdvanceTo(h.context.get_time() + 0.4 * h.period)  # still before the next update
+    np.testing.assert_array_equal(h.Command(), first)
+    q = h.Tick()
+    assert np.abs(q - first).max() > 0.1
+    assert h.Status().time == pytest.approx((h.ticks - 1) * h.period)
+    # The status describes the same command as the port.
+    np.testing.assert_array_equal(h.Status().q, q)
+
+
+def test_status_passes_the_opg_wrenches_and_contacts():
+    h = _Harness()
+    wrenches = {"left_foot": np.arange(6.0)}
+    h.opg = _Opg(wrenches=wrenches, contact_links=("left_foot",))
+    h.targets = _TargetsFrom(_Reset())
+    h.Tick()
+    status = h.Status()
+    assert status.contact_links == ("left_foot",)
+    np.testing.assert_array_equal(status.wrenches["left_foot"], np.arange(6.0))
+
+
+def test_each_tick_warm_starts_from_the_last_solution_in_state():
+    h = _Harness()
+    guesses, solutions = [], []
+    solve = h.dut.SolveUpperBody
+
+    def Spy(X_PHands, R_PHead, q_nominal, q_guess):
+        guesses.append(np.array(q_guess))
+        result = solve(X_PHands, R_PHead, q_nominal, q_guess)
+        solutions.append(result.q_upper)
+        return result
+
+    h.dut.SolveUpperBody = Spy
+    h.opg = _Opg()
+    h.targets = _TargetsFrom(_OtherPosture())
+    h.Tick(3)
+    # The first solve starts from the OPG's posture, the next ones from the solution before.
+    np.testing.assert_array_equal(guesses[0], _Reset()[UPPER])
+    for k in range(1, len(guesses)):
+        np.testing.assert_array_equal(guesses[k], solutions[k - 1])
+    assert len(guesses) >= 3
