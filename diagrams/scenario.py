@@ -99,6 +99,7 @@ class ControllerConfig:
 
     # "standing": joint PD to the initial posture plus static-balance feedforward.
     # "wbc": a scripted joint command through the FootStepCommander and the WholeBodyController.
+    # "pose": the pose generators between a scripted operator and the balance layer (below).
     kind: str = "standing"
     # Feedforward update rate (Hz) of the standing controller; standing statics change slowly.
     rate_hz: float = 50.0
@@ -107,6 +108,16 @@ class ControllerConfig:
     # Rates (Hz) of the WholeBodyController and the FootStepCommander.
     wbc_rate_hz: float = 500.0
     foot_step_rate_hz: float = 30.0
+    # "pose": a scripted operator through TargetPoseGenerator -> OptPoseGenerator ->
+    # HighFreqPoseGenerator -> FootStepCommander / WholeBodyController. The operator
+    # script (systems/scripted_operator.py OPERATOR_SCRIPTS) and the rates (Hz).
+    operator_script: str = "reach_and_step"
+    target_rate_hz: float = 100.0
+    opg_rate_hz: float = 10.0
+    hfpg_rate_hz: float = 30.0
+    # OPG backend: "sqp" (real time) or "nlp"; the NLP solver: "snopt" or "ipopt".
+    opg_backend: str = "sqp"
+    opg_nlp_solver: str = "snopt"
 
 
 @dataclass
@@ -143,7 +154,7 @@ class Scenario:
 
 
 OBJECT_KINDS = ("box", "trash_can", "cloth")
-CONTROLLER_KINDS = ("standing", "wbc")
+CONTROLLER_KINDS = ("standing", "wbc", "pose")
 
 
 def BuiltinScenarioNames() -> list[str]:
@@ -227,6 +238,18 @@ def _Validate(scenario: Scenario, source: str):
 
     if scenario.controller.script not in SCRIPTS:
         fail("controller.script", f"'{scenario.controller.script}' is not one of {list(SCRIPTS)}")
+    from wbil.systems.scripted_operator import OPERATOR_SCRIPTS
+
+    controller = scenario.controller
+    if controller.operator_script not in OPERATOR_SCRIPTS:
+        fail("controller.operator_script", f"'{controller.operator_script}' is not one of {list(OPERATOR_SCRIPTS)}")
+    if controller.opg_backend not in ("sqp", "nlp"):
+        fail("controller.opg_backend", f"'{controller.opg_backend}' is not one of ['sqp', 'nlp']")
+    if controller.opg_nlp_solver not in ("snopt", "ipopt"):
+        fail("controller.opg_nlp_solver", f"'{controller.opg_nlp_solver}' is not one of ['snopt', 'ipopt']")
+    for rate in ("rate_hz", "wbc_rate_hz", "foot_step_rate_hz", "target_rate_hz", "opg_rate_hz", "hfpg_rate_hz"):
+        if not getattr(controller, rate) > 0:
+            fail(f"controller.{rate}", "must be positive")
     if scenario.camera.enabled and (scenario.camera.width <= 0 or scenario.camera.height <= 0):
         fail("camera.width", "image size must be positive")
     if scenario.camera.rate_hz <= 0:

@@ -63,8 +63,10 @@ def MakeSimDiagram(
 ) -> tuple[Diagram, StationInfo]:
     """Station + a controller (+ scheduled pushes), named "sim".
 
-    ``controller.kind``: "standing" (StandingController) or "wbc" (a
-    ScriptedJointCommand through FootStepCommander and WholeBodyController)."""
+    ``controller.kind``: "standing" (StandingController), "wbc" (a
+    ScriptedJointCommand through FootStepCommander and WholeBodyController) or "pose"
+    (a ScriptedOperator through the pose generators, diagrams/pose_generation.py, to
+    the FootStepCommander and WholeBodyController)."""
     builder = DiagramBuilder()
     station, info = MakeStation(scenario, meshcat=meshcat, seed=seed)
     builder.AddNamedSystem("station", station)
@@ -73,6 +75,19 @@ def MakeSimDiagram(
             "joint_command", ScriptedJointCommand(scenario.controller.script, InitialJointPositions(info))
         )
         AddBalanceController(builder, station, info, scenario, command.get_output_port())
+    elif scenario.controller.kind == "pose":
+        from wbil.diagrams.pose_generation import AddPoseGeneration
+        from wbil.systems.scripted_operator import OPERATOR_SCRIPTS, ScriptedOperator
+
+        operator = builder.AddNamedSystem(
+            "operator", ScriptedOperator(OPERATOR_SCRIPTS[scenario.controller.operator_script]())
+        )
+        q0 = InitialJointPositions(info)
+        pose = AddPoseGeneration(builder, station, info, scenario, operator.get_output_port(), q0)
+        fsc, _ = AddBalanceController(
+            builder, station, info, scenario, pose.high_freq_pose_generator.GetOutputPort("q_command")
+        )
+        builder.Connect(fsc.GetOutputPort("contact_mode"), pose.opt_pose_generator.GetInputPort("contact_mode"))
     else:
         params = StandingControllerParams(period=1.0 / scenario.controller.rate_hz)
         controller = builder.AddNamedSystem(
@@ -237,7 +252,12 @@ def RunSimulation(
     if meshcat is not None and html_path:
         meshcat.StartRecording(set_visualizations_while_recording=True)
 
-    recorder = BalanceRecorder(diagram, info) if scenario.controller.kind == "wbc" else None
+    recorder = BalanceRecorder(diagram, info) if scenario.controller.kind in ("wbc", "pose") else None
+    pose_recorder = None
+    if scenario.controller.kind == "pose":
+        from wbil.diagrams.pose_generation import PoseRecorder
+
+        pose_recorder = PoseRecorder(diagram, info)
     pelvis = info.joints.pelvis
     p_start = plant.EvalBodyPoseInWorld(plant_context, pelvis).translation().copy()
     heights = [p_start[2]]
@@ -258,6 +278,8 @@ def RunSimulation(
         heights.append(height)
         if recorder is not None:
             recorder.Sample(context, MONITOR_PERIOD)
+        if pose_recorder is not None:
+            pose_recorder.Sample(context)
         if not fell:
             query = query_port.Eval(station_context)
             if monitor.Fell(height, query):
@@ -295,4 +317,6 @@ def RunSimulation(
     }
     if recorder is not None:
         result.update(recorder.Metrics(context))
+    if pose_recorder is not None:
+        result.update(pose_recorder.Metrics())
     return result

@@ -100,6 +100,11 @@ class HighFreqPoseGeneratorParams:
     hand_orientation_weight: float = 0.15
     head_orientation_weight: float = 0.001
     posture_weight: float = 1e-4
+    # The trunk (CHEST, HEAD) is pulled harder toward the OPG's posture: its joints move
+    # the upper body's whole mass, which the OPG balanced. Left weak, the warm-started
+    # solve drifts along the redundant trunk directions (leaning the chest forward to
+    # reach, seen in closed loop) and carries the COM off the OPG's.
+    trunk_posture_weight: float = 0.02
     # SNOPT settings (measured with diagrams/bench_hfpg.py).
     major_optimality_tolerance: float = 1e-3
     major_iterations_limit: int = 60
@@ -233,6 +238,10 @@ class HighFreqPoseGenerator(LeafSystem):
         self._target_frames = [self._plant.GetFrameByName(name) for name in TARGET_FRAMES]
         self._upper_lower = self._plant.GetPositionLowerLimits()[self._upper_q]
         self._upper_upper = self._plant.GetPositionUpperLimits()[self._upper_q]
+        self._posture_weights = np.zeros(self._plant.num_positions())
+        for name, index in zip(UPPER_BODY_JOINT_NAMES, self._upper_q, strict=True):
+            trunk = name.startswith(("CHEST", "HEAD"))
+            self._posture_weights[index] = self._params.trunk_posture_weight if trunk else self._params.posture_weight
         self._BuildIk()
         self._solver = SnoptSolver()
         self._solver_options = SolverOptions()
@@ -309,10 +318,10 @@ class HighFreqPoseGenerator(LeafSystem):
             frame.SetPoseInParentFrame(ik_context, X_PT)
         nominal = np.zeros(self._plant.num_positions())
         nominal[self._upper_q] = q_upper_nominal
-        w = self._params.posture_weight
-        # w |q - q_nominal|^2 = q^T (w I) q - 2 w q_nominal^T q + w |q_nominal|^2 (Q is twice the Hessian term).
+        w = self._posture_weights
+        # sum w_i (q_i - q_nominal_i)^2 = q^T W q - 2 (W q_nominal)^T q + q_nominal^T W q_nominal (Q = 2 W).
         self._posture_cost.evaluator().UpdateCoefficients(
-            new_Q=2 * w * np.eye(len(nominal)), new_b=-2 * w * nominal, new_c=w * nominal @ nominal
+            new_Q=2 * np.diag(w), new_b=-2 * w * nominal, new_c=float(nominal @ (w * nominal))
         )
         guess = np.zeros(self._plant.num_positions())
         guess[self._upper_q] = np.clip(q_upper_guess, self._upper_lower, self._upper_upper)
@@ -354,7 +363,7 @@ class HighFreqPoseGenerator(LeafSystem):
         )
         n = self._plant.num_positions()
         self._posture_cost = self._ik.get_mutable_prog().AddQuadraticErrorCost(
-            p.posture_weight * np.eye(n), np.zeros(n), self._ik.q()
+            np.diag(self._posture_weights), np.zeros(n), self._ik.q()
         )
 
     # ------------------------------------------------------------------- update

@@ -107,10 +107,12 @@ class WholeBodyControllerParams:
     zmp_integral_limit: float = 0.06
     # Keep the COM target this far inside the support polygon (m).
     com_margin: float = 0.02
-    # Where the COM rests relative to the support polygon's centre (m, x forward). The
-    # reset posture's COM is 2.7 cm ahead of the sole centres; resting a little behind
-    # it leaves more room in front for pushes from behind (toes 11.5 cm ahead), and
-    # the settling move back at start stays under a centimetre.
+    # On two feet the COM rests where the commanded posture puts it relative to its feet,
+    # shifted by com_bias_x (m, forward): a little behind leaves more room in front for
+    # pushes from behind (the reset posture's COM is 2.7 cm ahead of the sole centres,
+    # the toes 11.5 cm), and the settling move back at start stays under a centimetre.
+    com_bias_x: float = -0.007
+    # On one foot the COM rests this far (m, forward) ahead of the stance sole's centre.
     com_offset_x: float = 0.02
     # Natural frequency (rad/s) of the critically damped filter on the static COM target.
     com_filter_frequency: float = 2.0
@@ -172,6 +174,8 @@ class _WbcState:
     ik_com_gain: np.ndarray | None = None
     u: np.ndarray | None = None
     qp_ok: bool = True
+    # The commanded posture's COM relative to its feet (xy, see _DoubleCenter).
+    com_commanded_offset: np.ndarray = field(default_factory=lambda: np.zeros(2))
 
     def __deepcopy__(self, memo):
         # Drake copies abstract state with deepcopy on every update. The controller
@@ -303,6 +307,11 @@ class WholeBodyController(LeafSystem):
         )
         initial.status.p_WCom = plant.CalcCenterOfMassPositionInWorld(self._measured)
         initial.com_static = initial.status.p_WCom[:2].copy()
+        q_c = x_initial[:nq].copy()
+        q_c[j.q_index] = q_initial
+        q_c[j.floating_q] = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        plant.SetPositions(self._command, q_c)
+        initial.com_commanded_offset = self._CommandedComOffset(self._command)
         initial.com_command = initial.status.p_WCom[:2].copy()
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(initial))
         self._x_desired_index = self.DeclareDiscreteState(np.concatenate([q_initial, np.zeros(n)]))
@@ -648,11 +657,26 @@ class WholeBodyController(LeafSystem):
         return self._polygon
 
     def _DoubleCenter(self, s: _WbcState) -> np.ndarray:
-        cached = getattr(self, "_double_center_key", None)
+        """Where the COM rests on two feet: where the commanded posture puts it relative to
+        its feet (the upper layer planned its statics for that), placed on the held feet,
+        shifted by ``com_bias_x``."""
+        cached = getattr(self, "_feet_mid_key", None)
         if cached is None or cached[0] is not s.X_WFoot_held[0] or cached[1] is not s.X_WFoot_held[1]:
-            self._double_center_key = (s.X_WFoot_held[0], s.X_WFoot_held[1])
-            self._double_center = 0.5 * (self._RestPoint(s.X_WFoot_held[0]) + self._RestPoint(s.X_WFoot_held[1]))
-        return self._double_center
+            self._feet_mid_key = (s.X_WFoot_held[0], s.X_WFoot_held[1])
+            self._feet_mid = _FeetMidFrame(s.X_WFoot_held[0], s.X_WFoot_held[1])
+        offset = np.array([s.com_commanded_offset[0] + self._params.com_bias_x, s.com_commanded_offset[1], 0.0])
+        return (self._feet_mid @ offset)[:2]
+
+    def _CommandedComOffset(self, command) -> np.ndarray:
+        """The commanded posture's COM (xy) in the frame midway between its feet (context
+        ``command`` holds the commanded joints with the pelvis at the origin)."""
+        c_P = self._plant.CalcCenterOfMassPositionInWorld(command)
+        X_PFeet = [f.CalcPoseInWorld(command) for f in self._feet]
+        # The feet's own orientation (the commanded pelvis need not be upright over them).
+        centre = np.array([np.mean(SOLE_X), np.mean(SOLE_Y), 0.0])
+        X_PMid = _Interpolate(X_PFeet[0], X_PFeet[1], 0.5)
+        X_PMid = RigidTransform(X_PMid.rotation(), 0.5 * (X_PFeet[0] @ centre + X_PFeet[1] @ centre))
+        return (X_PMid.inverse() @ c_P)[:2]
 
     def _NominalCom(self, s: _WbcState, now: float) -> np.ndarray:
         if s.phase == "double":
@@ -684,6 +708,7 @@ class WholeBodyController(LeafSystem):
         q_c[j.floating_q] = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
         plant.SetPositions(command, q_c)
         X_PFeet = [f.CalcPoseInWorld(command) for f in self._feet]
+        s.com_commanded_offset = self._CommandedComOffset(command)
         k_anchor = 0 if supports[0] else 1
         X_WAnchor = s.X_WFoot_held[k_anchor]
         targets = []
@@ -692,11 +717,14 @@ class WholeBodyController(LeafSystem):
                 targets.append(s.X_WFoot_held[k])
             else:
                 targets.append(self._SwingTarget(s, X_WAnchor @ X_PFeet[k_anchor].inverse() @ X_PFeet[k], now))
-        # Pelvis: upright, yaw between the feet, height over the support feet as commanded.
-        yaw_R = _YawOnly(RotationMatrix(_AverageYaw(s.X_WFoot_held)))
+        # Pelvis: its commanded orientation relative to the feet (the upper layer may tilt
+        # it), on the held feet's average yaw; its height over the support feet as commanded.
+        R_MidP = _Interpolate(X_PFeet[0], X_PFeet[1], 0.5).rotation().inverse()
+        yaw_R = _YawOnly(RotationMatrix(_AverageYaw(s.X_WFoot_held))) @ R_MidP
         # The commanded pelvis height over the ground is set by the lower commanded foot
         # (a lifted foot in the command must not lower the pelvis while both are held).
-        height = max(-X_PFeet[0].translation()[2], -X_PFeet[1].translation()[2])
+        # (The pelvis origin's height in each commanded foot's frame.)
+        height = max(X_PFeet[0].inverse().translation()[2], X_PFeet[1].inverse().translation()[2])
         support_z = np.mean([s.X_WFoot_held[k].translation()[2] for k in range(2) if supports[k]])
         pelvis_z = support_z + height
 
@@ -812,6 +840,13 @@ def _Interpolate(X0: RigidTransform, X1: RigidTransform, a: float) -> RigidTrans
     q0 = X0.rotation().ToQuaternion()
     q1 = X1.rotation().ToQuaternion()
     return RigidTransform(RotationMatrix(q0.slerp(a, q1)), (1 - a) * X0.translation() + a * X1.translation())
+
+
+def _FeetMidFrame(X_A: RigidTransform, X_B: RigidTransform) -> RigidTransform:
+    """A level frame at the midpoint of two feet's sole centres, with their average yaw."""
+    centre = np.array([np.mean(SOLE_X), np.mean(SOLE_Y), 0.0])
+    p = 0.5 * ((X_A @ centre) + (X_B @ centre))
+    return RigidTransform(_AverageYaw([X_A, X_B]), p)
 
 
 def _AverageYaw(feet) -> RotationMatrix:
