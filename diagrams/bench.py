@@ -45,7 +45,10 @@ def BenchWholeBodyController(scenario_name: str = "squat", duration: float = 4.0
 
 def RunBench(push: bool = False) -> dict:
     """The benchmark figures; with ``push``, also the largest survived pushes (slow)."""
+    from wbil.diagrams.bench_hfpg import BenchHighFreqPoseGenerator
+
     results = BenchWholeBodyController()
+    results.update(BenchHighFreqPoseGenerator())
     if push:
         for direction in ("front", "back", "side"):
             results[f"push_{direction}_max_Ns"] = LargestSurvivedPush(direction)

@@ -2,6 +2,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 WBIL = [sys.executable, "-m", "wbil.diagrams.cli"]
 
 
@@ -42,3 +44,13 @@ def test_sim_writes_a_static_html_replay(tmp_path):
     text = html.read_text()
     assert "<html" in text.lower() and "meshcat" in text.lower()
     assert len(text) > 100_000  # the recorded animation and the robot's geometry
+
+
+@pytest.mark.slow
+def test_bench_json_reports_component_percentiles():
+    result = _Run("bench", "--json")
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout.strip().splitlines()[-1])
+    for component in ("wbc_step", "hfpg_solve"):
+        p50, p95 = report[f"{component}_ms_p50"], report[f"{component}_ms_p95"]
+        assert 0.0 < p50 <= p95
