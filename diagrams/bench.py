@@ -73,7 +73,7 @@ def SurvivesPush(impulse: float, direction: str, duration: float = 0.1, settle: 
     return not result["fell"]
 
 
-def LargestSurvivedPush(direction: str, low: float = 10.0, high: float = 100.0, tolerance: float = 2.5) -> float:
+def LargestSurvivedPush(direction: str, low: float = 10.0, high: float = 100.0, tolerance: float = 1.0) -> float:
     """Bisection for the largest survived impulse (N s) in [low, high]."""
     if not SurvivesPush(low, direction):
         return 0.0

@@ -44,6 +44,10 @@ class RobotConfig:
     # Initial pelvis position in the world x, y (m) and yaw (deg).
     pelvis_xy: list[float] = field(default_factory=lambda: [0.0, 0.0])
     pelvis_yaw_deg: float = 0.0
+    # The legs lean back about the ankles by this much (deg, pelvis upright): the reset
+    # posture's COM is then 1.2 cm ahead of the sole centres rather than 2.7 cm, which
+    # leaves more room before the toes for pushes from behind (models/jaxon ResetPosture).
+    lean_back_deg: float = 1.5
     # Joint angle overrides (rad) on top of the reset posture, by joint name.
     initial_joint_positions: dict[str, float] = field(default_factory=dict)
     # Payloads (kg) welded at the hand frames, by side ("right", "left"): a held load

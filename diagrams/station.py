@@ -237,7 +237,7 @@ def MakeStation(
         RollPitchYaw(0.0, 0.0, math.radians(robot_config.pelvis_yaw_deg)),
         [robot_config.pelvis_xy[0], robot_config.pelvis_xy[1], robot_config.pelvis_height],
     )
-    q0 = joints.ResetPositions(X_WPelvis, robot_config.pelvis_height)
+    q0 = joints.ResetPositions(X_WPelvis, robot_config.pelvis_height, math.radians(robot_config.lean_back_deg))
     for name, value in robot_config.initial_joint_positions.items():
         if name not in joints.names:
             raise ValueError(f"robot.initial_joint_positions: unknown joint '{name}'")

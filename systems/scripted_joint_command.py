@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
-from wbil.models.jaxon import JOINT_NAMES, RESET_PELVIS_HEIGHT, ResetPosture
+from wbil.models.jaxon import JOINT_NAMES, RESET_PELVIS_HEIGHT, LegBend
 
 SCRIPTS = ("hold", "squat", "hold_load", "one_leg", "bad_command")
 _THIGH = 0.38
@@ -86,8 +86,11 @@ class ScriptedJointCommand(LeafSystem):
         q = self._q0.copy()
         if self._script == "squat":
             down = _Ramp(t, p.start_time, p.move_time) - _Ramp(t, p.start_time + p.move_time + p.hold_time, p.move_time)
-            legs = ResetPosture(RESET_PELVIS_HEIGHT - p.squat_depth * down)
-            q[self._leg_indices] = [legs[JOINT_NAMES[i]] for i in self._leg_indices]
+            bend = LegBend(RESET_PELVIS_HEIGHT - p.squat_depth * down)
+            for leg in ("RLEG", "LLEG"):
+                i2, i3, i4 = (self._index[f"{leg}_JOINT{k}"] for k in (2, 3, 4))
+                lean = self._Lean(leg)
+                q[i2], q[i3], q[i4] = -bend - lean, 2 * bend, -bend + lean
         elif self._script == "hold_load":
             a = _Ramp(t, p.start_time, 2.0)
             for arm, sign in (("RARM", 1.0), ("LARM", -1.0)):
@@ -106,14 +109,19 @@ class ScriptedJointCommand(LeafSystem):
             )
             # Sagittal two-link IK: the ankle rises by `up * lift_height`, the sole stays level.
             i2, i3, i4 = (self._index[f"LLEG_JOINT{k}"] for k in (2, 3, 4))
-            bend0 = -self._q0[i2]
+            bend0 = 0.5 * self._q0[i3]
             length = 2 * _THIGH * math.cos(bend0) - up * p.lift_height
             bend = math.acos(min(1.0, length / (2 * _THIGH)))
-            q[i2], q[i3], q[i4] = -bend, 2 * bend, -bend
+            lean = self._Lean("LLEG")
+            q[i2], q[i3], q[i4] = -bend - lean, 2 * bend, -bend + lean
         elif self._script == "bad_command":
             if p.bad_window[0] <= t < p.bad_window[1]:
                 q[:] = np.nan
         return q
+
+    def _Lean(self, leg: str) -> float:
+        """The initial posture's backward lean of a leg (models/jaxon ResetPosture)."""
+        return -(self._q0[self._index[f"{leg}_JOINT2"]] + 0.5 * self._q0[self._index[f"{leg}_JOINT3"]])
 
     def _Calc(self, context, output: BasicVector):
         output.SetFromVector(self.CommandAt(context.get_time()))

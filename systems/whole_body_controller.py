@@ -98,6 +98,8 @@ class WholeBodyControllerParams:
     # run the sensing, the stabilizer and the command safety at the full rate, moving the
     # legs with the IK's linear COM sensitivity and holding the last feedforward torque.
     model_update_divider: int = 5
+    # Time constant (s) of the first-order filter on the joint command (0: none).
+    command_time_constant: float = 0.03
     # DCM feedback gain k_xi (dimensionless) and its COM correction limit (m).
     dcm_gain: float = 0.7
     velocity_time_constant: float = 0.01
@@ -108,10 +110,10 @@ class WholeBodyControllerParams:
     # Keep the COM target this far inside the support polygon (m).
     com_margin: float = 0.02
     # On two feet the COM rests where the commanded posture puts it relative to its feet,
-    # shifted by com_bias_x (m, forward): a little behind leaves more room in front for
-    # pushes from behind (the reset posture's COM is 2.7 cm ahead of the sole centres,
-    # the toes 11.5 cm), and the settling move back at start stays under a centimetre.
-    com_bias_x: float = -0.007
+    # shifted by com_bias_x (m, forward). (Room for pushes from behind comes from the
+    # posture: the station's reset posture leans back 1.5 deg, its COM 1.2 cm ahead of
+    # the sole centres, the toes 11.5 cm.)
+    com_bias_x: float = 0.0
     # On one foot the COM rests this far (m, forward) ahead of the stance sole's centre.
     com_offset_x: float = 0.02
     # Natural frequency (rad/s) of the critically damped filter on the static COM target.
@@ -166,6 +168,8 @@ class _WbcState:
     com_velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))
     com_static_velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))
     status: WbcStatus = field(default_factory=WbcStatus)
+    # The filtered joint command.
+    q_smooth: np.ndarray | None = None
     # Multirate bookkeeping: tick counter, the leg angles and COM target of the last model
     # update, the legs' sensitivity to the COM target there (12 x 2), the held feedforward.
     tick: int = 0
@@ -187,6 +191,17 @@ class _WbcState:
 
 
 _NO_LOAD = np.zeros(3)
+
+
+def _Clip(x, lower, upper):
+    """np.clip without its dispatch overhead (this runs many times per 2 ms tick)."""
+    return np.minimum(np.maximum(x, lower), upper)
+
+
+def _Finite(x) -> bool:
+    """All entries finite (NaN and inf propagate into the sum; so would an overflow
+    of absurdly large entries, which are rejected as well)."""
+    return math.isfinite(float(np.sum(x)))
 
 
 def _Moved(X: RigidTransform, X_held: RigidTransform, distance: float = 2e-4, angle: float = 1e-3) -> bool:
@@ -290,6 +305,7 @@ class WholeBodyController(LeafSystem):
         self._lower = j.lower + margin
         self._upper = j.upper - margin
         self._max_step = j.velocity_limit * self._params.period
+        self._command_alpha = min(1.0, self._params.period / max(self._params.command_time_constant, 1e-9))
 
         q_initial = np.clip(np.asarray(q_initial, dtype=float), self._lower, self._upper)
         x_initial = np.asarray(x_initial, dtype=float)
@@ -304,6 +320,7 @@ class WholeBodyController(LeafSystem):
             q_target=q_initial.copy(),
             ik_q=x_initial[:nq].copy(),
             X_WFoot_held=feet,
+            q_smooth=q_initial.copy(),
         )
         initial.status.p_WCom = plant.CalcCenterOfMassPositionInWorld(self._measured)
         initial.com_static = initial.status.p_WCom[:2].copy()
@@ -444,22 +461,27 @@ class WholeBodyController(LeafSystem):
     # ----------------------------------------------------------------- update
     def _Update(self, context, state):
         start = time.perf_counter()
-        s: _WbcState = copy.copy(context.get_abstract_state(self._state_index).get_value())
-        s.status = copy.copy(s.status)
+        # ``state`` is Drake's copy of the context's state (made with __deepcopy__ above):
+        # the controller state is updated in place there, never in the context.
+        s: _WbcState = state.get_mutable_abstract_state(self._state_index).get_mutable_value()
         p = self._params
         plant, j = self._plant, self._joints
         now = context.get_time()
 
         # --- Command safety.
         q_command = np.asarray(self._q_command_port.Eval(context), dtype=float)
-        if q_command.shape == (j.num_joints,) and np.all(np.isfinite(q_command)):
+        if q_command.shape == (j.num_joints,) and _Finite(q_command):
             s.q_command = q_command
             s.status.command_rejected = False
         else:
             s.status.command_rejected = True
             s.status.rejected_count += 1
-        q_cmd = np.clip(s.q_command, self._lower, self._upper)
+        q_cmd = _Clip(s.q_command, self._lower, self._upper)
         s.status.clamped_joints = int(np.count_nonzero(q_cmd != s.q_command))
+        # The pose generators' commands arrive as steps (30 Hz): a first-order filter
+        # turns them into a smooth reference (a step would jerk the whole body).
+        s.q_smooth = s.q_smooth + self._command_alpha * (q_cmd - s.q_smooth)
+        q_cmd = s.q_smooth
 
         # --- Measured kinematics (encoders + simulator base pose).
         x = self._state_port.Eval(context)
@@ -483,7 +505,7 @@ class WholeBodyController(LeafSystem):
             wrench = np.asarray(port.Eval(context))
             R = self._hand_bodies[k].EvalPoseInWorld(meas).rotation().matrix()
             f_env = R @ wrench[:3] + np.array([0.0, 0.0, self._hand_mass[k] * G])
-            if np.all(np.isfinite(f_env)):
+            if _Finite(f_env):
                 s.hand_forces = s.hand_forces.copy()
                 s.hand_forces[k] = (1 - alpha) * s.hand_forces[k] + alpha * f_env
                 a = min(1.0, p.period / p.hand_force_fast_time_constant) if s.tick > 0 else 1.0
@@ -518,7 +540,7 @@ class WholeBodyController(LeafSystem):
             if loads[k] is not _NO_LOAD:
                 moment += np.cross(hands_W[k].translation() - p0, loads[k])
         mg = self._mass * G
-        c_load = np.clip(np.array([-moment[1] / mg, moment[0] / mg]), -p.load_offset_limit, p.load_offset_limit)
+        c_load = _Clip(np.array([-moment[1] / mg, moment[0] / mg]), -p.load_offset_limit, p.load_offset_limit)
         omega = math.sqrt(G / max(p_com[2] - p0[2], 0.3))
         dcm = p_com[:2] + v_com[:2] / omega
         goal = c_nominal + c_load + s.zmp_integral
@@ -531,10 +553,10 @@ class WholeBodyController(LeafSystem):
         s.com_static_velocity = s.com_static_velocity + c_ddot * p.period
         step = s.com_static_velocity * p.period
         c_static = s.com_static + step
-        if np.all(np.isfinite(zmp)) and s.phase in ("double", "left", "right"):
+        if _Finite(zmp) and s.phase in ("double", "left", "right"):
             reference = c_nominal + c_load
             error = zmp[:2] - np.array(polygon.Clamp(reference[0], reference[1], p.com_margin))
-            s.zmp_integral = np.clip(
+            s.zmp_integral = _Clip(
                 s.zmp_integral - p.zmp_integral_gain * p.period * error, -p.zmp_integral_limit, p.zmp_integral_limit
             )
         # DCM feedback: the COM velocity part of the DCM (xi - c = c_dot / omega), low-passed,
@@ -542,7 +564,7 @@ class WholeBodyController(LeafSystem):
         # joint servos; the ZMP integral above returns the ZMP to its reference.)
         beta = min(1.0, p.period / p.velocity_time_constant)
         s.com_velocity = (1 - beta) * s.com_velocity + beta * (v_com[:2] - step / p.period)
-        correction = np.clip(-p.dcm_gain * s.com_velocity / omega, -p.dcm_correction_limit, p.dcm_correction_limit)
+        correction = _Clip(-p.dcm_gain * s.com_velocity / omega, -p.dcm_correction_limit, p.dcm_correction_limit)
         c_target = np.array(polygon.Clamp(c_static[0] + correction[0], c_static[1] + correction[1], 0.0))
         s.com_static = c_static
         s.com_command = c_target
@@ -557,8 +579,8 @@ class WholeBodyController(LeafSystem):
             q_leg = s.ik_q_leg + s.ik_com_gain @ (c_target - s.ik_c_target)
         q_target = q_cmd.copy()
         q_target[self._leg_joints] = q_leg
-        q_target = np.clip(q_target, self._lower, self._upper)
-        q_target = s.q_target + np.clip(q_target - s.q_target, -self._max_step, self._max_step)
+        q_target = _Clip(q_target, self._lower, self._upper)
+        q_target = s.q_target + _Clip(q_target - s.q_target, -self._max_step, self._max_step)
         s.q_target = q_target
 
         # --- Contact forces and joint torques (item 4), at the model-update rate.
@@ -594,7 +616,6 @@ class WholeBodyController(LeafSystem):
                 [p_com, zmp if zmp[0] == zmp[0] else _NO_LOAD, [float(supports[0]), float(supports[1]), float(fell)]]
             )
         )
-        state.get_mutable_abstract_state(self._state_index).set_value(s)
 
     # ------------------------------------------------------------ phase logic
     def _AdvancePhase(self, s: _WbcState, mode: ContactMode, now: float, feet_meas, fz, loaded):

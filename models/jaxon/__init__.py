@@ -62,19 +62,27 @@ _THIGH = 0.38
 _ANKLE_PITCH_HEIGHT = 0.1455
 
 
-def ResetPosture(pelvis_height: float = RESET_PELVIS_HEIGHT) -> dict[str, float]:
-    """Joint angles (rad) of the reset pose: soles flat on z = 0 with the pelvis at
-    ``pelvis_height``, arms relaxed with elbows bent, head tilted down to the workspace."""
+def LegBend(pelvis_height: float = RESET_PELVIS_HEIGHT) -> float:
+    """The leg bend b (rad) that puts the pelvis at ``pelvis_height`` over flat soles:
+    hip pitch -b, knee 2b, ankle pitch -b (the reset posture's legs)."""
     hip_height = pelvis_height - _HIP_PITCH_BELOW_WAIST - _ANKLE_PITCH_HEIGHT
     ratio = hip_height / (2 * _THIGH)
     if not 0.0 < ratio <= 1.0:
         raise ValueError(f"pelvis height {pelvis_height} m is out of the legs' reach")
-    bend = math.acos(ratio)
+    return math.acos(ratio)
+
+
+def ResetPosture(pelvis_height: float = RESET_PELVIS_HEIGHT, lean_back: float = 0.0) -> dict[str, float]:
+    """Joint angles (rad) of the reset pose: soles flat on z = 0 with the pelvis at
+    ``pelvis_height``, arms relaxed with elbows bent, head tilted down to the workspace.
+    ``lean_back`` (rad) tilts both legs back about the ankles (hip pitch -, ankle pitch +),
+    the pelvis staying upright: about 6.7 mm of COM per 0.01 rad."""
+    bend = LegBend(pelvis_height)
     q = {name: 0.0 for name in JOINT_NAMES}
     for leg in ("RLEG", "LLEG"):
-        q[f"{leg}_JOINT2"] = -bend
+        q[f"{leg}_JOINT2"] = -bend - lean_back
         q[f"{leg}_JOINT3"] = 2 * bend
-        q[f"{leg}_JOINT4"] = -bend
+        q[f"{leg}_JOINT4"] = -bend + lean_back
     q["HEAD_JOINT1"] = math.radians(35.0)
     for arm, sign in (("RARM", 1.0), ("LARM", -1.0)):
         q[f"{arm}_JOINT1"] = math.radians(10.0)
@@ -166,10 +174,15 @@ class RobotJoints:
         q_plant[self.q_index] = q_joints
         return q_plant
 
-    def ResetPositions(self, X_WPelvis: RigidTransform | None = None, pelvis_height: float = RESET_PELVIS_HEIGHT):
+    def ResetPositions(
+        self,
+        X_WPelvis: RigidTransform | None = None,
+        pelvis_height: float = RESET_PELVIS_HEIGHT,
+        lean_back: float = 0.0,
+    ):
         """The full plant q of the robot in its reset pose (other models at defaults)."""
         q = np.array(self.plant.GetDefaultPositions())
-        q = self.SetJointPositions(q, self.FromDict(ResetPosture(pelvis_height)))
+        q = self.SetJointPositions(q, self.FromDict(ResetPosture(pelvis_height, lean_back)))
         if X_WPelvis is None:
             X_WPelvis = RigidTransform([0.0, 0.0, pelvis_height])
         quat = X_WPelvis.rotation().ToQuaternion()
