@@ -259,3 +259,22 @@ def test_reset_pose_is_collision_free_and_soles_on_the_floor(robot):
     shank_r = plant.GetCollisionGeometriesForBody(plant.GetBodyByName("RLEG_LINK3", model))[0]
     assert not inspector.CollisionFiltered(thigh_r, thigh_l)
     assert inspector.CollisionFiltered(thigh_r, shank_r)
+
+
+def test_leaning_the_reset_posture_back_keeps_soles_flat_and_moves_the_com_back():
+    from wbil.models.jaxon import MakeControllerPlant, RobotJoints
+
+    plant, model = MakeControllerPlant()
+    joints = RobotJoints(plant, model)
+    context = plant.CreateDefaultContext()
+    feet = [plant.GetFrameByName(name, model) for name in ("LeftFoot", "RightFoot")]
+    com_x = []
+    for lean in (0.0, math.radians(1.5)):
+        plant.SetPositions(context, joints.ResetPositions(lean_back=lean))
+        for foot in feet:
+            X = foot.CalcPoseInWorld(context)
+            np.testing.assert_allclose(X.rotation().matrix(), np.eye(3), atol=1e-9)  # flat, pelvis upright
+            assert X.translation()[2] == pytest.approx(0.0055, abs=5e-4)  # the foot frame, 5.5 mm above the sole
+        com = plant.CalcCenterOfMassPositionInWorld(context)
+        com_x.append(com[0] - feet[0].CalcPoseInWorld(context).translation()[0])
+    assert com_x[1] - com_x[0] == pytest.approx(-0.0175, abs=0.003)  # ~6.7 mm per 0.01 rad
