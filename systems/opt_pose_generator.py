@@ -7,39 +7,43 @@ each end effector that carries one (the feet in contact per the Foot Step
 Commander's contact mode; a hand when a wrench reference is given for it):
 
 .. math:: \min_x \tfrac12 \|e(x)\|^2, \qquad
-    e = (e^{kin}(\theta),\ e^{eom}(\theta, w),\ e^{trq}(\theta, w),\ e^{com}(\theta))
+    e = (e^{kin}(\theta),\ e^{trq}(\theta, w),\ e^{com}(\theta))
 
-- :math:`e^{kin}` (eq:kin1, eq:kin2): hand and foot position / orientation errors,
-  pelvis (root) and head orientation with small weights;
-- :math:`e^{eom}` (eq:force1, eq:moment2): force and moment balance about the root;
+- :math:`e^{kin}` (eq:kin1, eq:kin2): hand (and swinging foot) position and
+  axis-angle orientation errors; pelvis (root) and head orientation, small weights;
 - :math:`e^{trq}` (eq:torque): :math:`\tau^{ref} - \tau(\theta, w)`, :math:`\tau^{ref} = 0`,
-  :math:`\tau = -(\tau_g + \sum J_m^T w_m)_{joints}`: torque minimization;
+  :math:`\tau = -(\tau_g + \sum_m J_m^T w_m)_{joints}`: torque minimization;
 - :math:`e^{com}` (eq:com-tgt): COM over the centre of the support feet, small weight;
+- a slight pull toward the initial posture against flat directions;
 
-subject to joint limits with a margin, joint torque limits, link distances
-(hand capsules vs torso, pelvis, thighs), the root height (eq:root-link: the pelvis
-no higher than the lower hand plus an offset, which makes the robot bend its
-knees when the hands go down), the foot wrench cone (eq:contact-matrix) and the
-hands' target wrenches (eq:tgt-wrench). Terms and their Jacobians:
-``wbil.systems.pose_tasks``.
+subject to the force and moment balance (eq:force1, eq:moment2; the paper weights it
+10^4 above the torques, here it is an equality, or the weighted task with
+``balance_constraint=False``), the contact feet held at their targets, joint limits
+with a margin, joint torque limits, link distances (hand capsules vs torso, pelvis,
+thighs), the root height (eq:root-link), the foot wrench cone (eq:contact-matrix) and
+the hands' target wrenches (eq:tgt-wrench). Terms and Jacobians:
+``wbil.systems.pose_tasks``; the formulation, weights and measured figures:
+docs/opg.md.
 
-Scaling: wrenches are optimized as :math:`\hat w = w / (M g)` (forces) and
-:math:`w / (M g L)` (moments, L = ``balance_length_scale``); every residual is made
-dimensionless by its weight (1 / tolerance: ``hand_position_weight`` = 100 / m means
-1 cm costs as much as 1 N m of torque at ``torque_scale`` = 1 N m / 100 ...). See
-docs/opg.md for the numbers.
+Scaling: the wrench variables are :math:`w / (M g)` (forces) and :math:`w / (M g L)`
+(moments, L = ``balance_length_scale``); each residual's weight is one over the error
+that should cost as much as the others' (100 / m on hand positions: 1 cm costs 0.5,
+as does 100 N m of torque at ``torque_scale`` = 100 N m).
 
 Two backends behind one system (``OptPoseGeneratorParams.backend``):
 
 - ``"sqp"`` (real time, the paper's method): each iteration linearizes every task and
-  constraint at the current solution and solves one QP (a MathematicalProgram, OSQP
-  or Clarabel) with a trust region on the step; constraints the linearization cannot
-  meet get an exactly penalized slack (the QP is always feasible), steps that do not
-  decrease the merit function are refused and the region shrinks. A tick runs
+  constraint at the current solution (plant Jacobians, the analytic gradient of the
+  static torques, the contact Jacobian-transpose terms) and solves one QP (a
+  MathematicalProgram, Clarabel or OSQP) with a trust region and a proximal term; the
+  step is followed by a Gauss-Newton projection back onto the contact feet and an exact
+  re-optimization of the wrenches, accepted on an exact-penalty merit function (with a
+  second-order correction before the region shrinks). A tick runs
   ``sqp_iterations`` QPs, warm started from the last solution.
-- ``"nlp"``: the whole nonlinear program, solved by SNOPT (or IPOPT): Drake's
-  PositionCost / OrientationCost for the kinematic tasks, UnitQuaternionConstraint,
-  Python costs and constraints with explicit gradients for the statics.
+- ``"nlp"``: the whole nonlinear program by SNOPT (or IPOPT): Drake's PositionCost /
+  OrientationCost for the kinematic tasks, PositionConstraint for the contact feet,
+  UnitQuaternionConstraint, Python costs and constraints with explicit gradients
+  (the same task objects) for the statics.
 """
 
 from __future__ import annotations
@@ -50,11 +54,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+from pydrake.common.eigen_geometry import Quaternion
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.inverse_kinematics import (
     AddUnitQuaternionConstraintOnPlant,
     OrientationCost,
+    PositionConstraint,
     PositionCost,
 )
 from pydrake.solvers import (
@@ -63,6 +69,7 @@ from pydrake.solvers import (
     MathematicalProgram,
     OsqpSolver,
     SnoptSolver,
+    SolutionResult,
     SolverOptions,
 )
 from pydrake.systems.framework import LeafSystem
@@ -72,6 +79,7 @@ from wbil.systems.pose_tasks import (
     Capsule,
     ComTask,
     Configuration,
+    ContactPoseConstraint,
     ContactWrenchCone,
     FrameTask,
     JointTorqueLimit,
@@ -123,13 +131,15 @@ class OptPoseGeneratorParams:
     backend: str = "sqp"
     # NLP solver: "snopt" or "ipopt".
     nlp_solver: str = "snopt"
-    # Plain inverse kinematics for comparison: kinematic tasks and joint limits only; the
-    # wrenches are then the torque-minimizing split for the IK posture (theta fixed).
+    # Plain inverse kinematics for comparison: the objective keeps only the kinematic tasks
+    # (torque, COM and balance weights zero), the constraints stay, so the posture is still
+    # statically feasible; its wrenches are the torque-minimizing split for it.
     kinematics_only: bool = False
 
     # --- kinematic task weights (eq:kin2): 1/m for positions, 1/rad for orientations.
     hand_position_weight: float = 100.0
     hand_orientation_weight: float = 10.0
+    # A swinging foot's target (a foot in contact is held at its target by constraints).
     foot_position_weight: float = 300.0
     foot_orientation_weight: float = 100.0
     # Root (pelvis) and head orientation, small (symmetry, camera direction).
@@ -158,7 +168,7 @@ class OptPoseGeneratorParams:
     # Narrower task limits (rad) per joint: the knees never straighten fully (a singular
     # leg is no use to the balance controller, and torque minimization favours it).
     joint_limit_overrides: dict[str, list[float]] = field(
-        default_factory=lambda: {"RLEG_JOINT3": [0.25, 2.6], "LLEG_JOINT3": [0.25, 2.6]}
+        default_factory=lambda: {"RLEG_JOINT3": [0.25, 2.0], "LLEG_JOINT3": [0.25, 2.0]}
     )
     # Joint torque limit as a fraction of the model's effort limits (eq:minmax-torque).
     torque_limit_fraction: float = 0.8
@@ -185,9 +195,11 @@ class OptPoseGeneratorParams:
     # after a refused one.
     trust_region_angle: float = 0.08
     trust_region_translation: float = 0.03
-    # Proximal damping of the step (on rad / m and on the scaled wrenches).
-    sqp_damping: float = 0.1
-    # Exact penalty on the slack of a constraint the linearization cannot meet.
+    # Proximal damping of the step (on rad / m and on the scaled wrenches) at the start of
+    # a tick; x10 after a refused step, /3 after an accepted one (Levenberg-Marquardt).
+    sqp_damping: float = 1.0
+    # Merit-function charge per unit of constraint violation (PoseProblem.constraint_units),
+    # also the QP's cost on the slack of a constraint its linearization cannot meet.
     constraint_penalty: float = 1e3
     # Stop iterating when the step's infinity norm is below this.
     sqp_step_tolerance: float = 1e-5
@@ -195,8 +207,15 @@ class OptPoseGeneratorParams:
     qp_solver: str = "clarabel"
 
     # --- NLP backend
+    # SNOPT major / IPOPT iterations; a cold solve from far away can need a few thousand.
     nlp_major_iterations: int = 3000
-    nlp_optimality_tolerance: float = 1e-5
+    # The NLP's objective is multiplied by this: SNOPT's quasi-Newton Hessian starts from the
+    # identity, and the scaled objective's curvature sits nearer to it (fewer iterations).
+    nlp_objective_scale: float = 0.01
+    nlp_optimality_tolerance: float = 1e-4
+    # Wall-time limit of one NLP solve (s; 0: none). A solve stopped by it or by the
+    # iteration limit at a feasible point is used (status says "not converged").
+    nlp_time_limit: float = 0.0
     nlp_feasibility_tolerance: float = 1e-7
 
 
@@ -250,21 +269,32 @@ class PoseProblem:
             p.friction, p.yaw_torque_coefficient, sole_x, sole_y, p.sole_depth, p.min_normal_force
         )
         self.target_wrench = TargetWrenchConstraint()
-        moment_unit = 1e-3 * model.weight * p.balance_length_scale
+        self.contact_position = ContactPoseConstraint("position")
+        self.contact_orientation = ContactPoseConstraint("orientation")
+        # The merit function charges constraint_penalty per unit of violation: units about
+        # where a violation starts to matter, so that the penalty exceeds the multipliers
+        # without making the merit function needlessly stiff.
+        moment_unit = 1e-2 * model.weight * p.balance_length_scale
         self.constraint_units = {
-            # A thousandth of the weight (and of the weight times L) off balance.
-            id(self.balance): np.r_[np.full(3, moment_unit), np.full(3, 1e-3 * model.weight)],
+            id(self.contact_position): 0.01,
+            id(self.contact_orientation): 0.01,
+            # A hundredth of the weight (and of the weight times L) off balance.
+            id(self.balance): np.r_[np.full(3, moment_unit), np.full(3, 1e-2 * model.weight)],
             id(self.torque_limit): p.torque_scale,
             id(self.link_distance): 0.01,
             id(self.root_height): 0.01,
         }
         # Violations below these (in units) are free in the merit function, so that the
         # second-order error of a linearized step (micrometres) does not block it.
+        # (The contact poses and the balance are restored exactly after each step, by a
+        # Gauss-Newton projection and the wrench QP: next to no dead band for them.)
         self.constraint_tolerances = {
-            id(self.balance): 1e-3,
+            id(self.contact_position): 1e-5,
+            id(self.contact_orientation): 1e-5,
+            id(self.balance): 1e-5,
             id(self.torque_limit): 0.005,
-            id(self.link_distance): 0.1,
-            id(self.root_height): 0.1,
+            id(self.link_distance): 0.01,
+            id(self.root_height): 0.01,
         }
         # The SQP linearizes only rows this close to a bound (all rows where absent).
         self.screen_bands = {id(self.torque_limit): 0.5 * self.torque_limit.upper, id(self.link_distance): 0.1}
@@ -284,16 +314,23 @@ class PoseProblem:
         """Targets, contact feet (names), the hands' wrench references (name -> [n; f]),
         and the current configuration (for links without a target)."""
         self.active_frames = []
+        # A foot in contact is held at its target by constraints (it cannot slide to let a
+        # hand reach further); hands and a swinging foot are weighted tasks.
+        in_contact = tuple(contact_feet)
         for name in HANDS + FEET:
             if name in targets.X_W:
                 self.frame_tasks[name].set_target(targets.X_W[name])
-                self.active_frames.append(self.frame_tasks[name])
+                if name not in in_contact:
+                    self.active_frames.append(self.frame_tasks[name])
+        held = [(f, targets.X_W[f]) for f in in_contact if f in targets.X_W]
+        self.contact_position.set_contacts(held)
+        self.contact_orientation.set_contacts(held)
         self.frame_tasks["root"].set_target(RigidTransform(targets.R_WRoot, np.zeros(3)))
         self.frame_tasks["head"].set_target(RigidTransform(targets.R_WHead, np.zeros(3)))
         self.active_frames += [self.frame_tasks["root"], self.frame_tasks["head"]]
         self.contact_feet = tuple(contact_feet)
         self.hand_references = dict(hand_references)
-        self.wrench_names = () if self.params.kinematics_only else self.contact_feet + tuple(self.hand_references)
+        self.wrench_names = self.contact_feet + tuple(self.hand_references)
         # A foot's contact frame is its target (the ground), else where the foot is now.
         contact_poses = {f: targets.X_W.get(f) or current.Pose(f) for f in self.contact_feet}
         self.cone.set_contacts([(f, X.rotation()) for f, X in contact_poses.items()])
@@ -318,16 +355,20 @@ class PoseProblem:
 
     @property
     def nonlinear_constraints(self) -> list:
-        if self.params.kinematics_only:
-            return []
         balance = [self.balance] if self.params.balance_constraint else []
-        return balance + [self.torque_limit, self.link_distance, self.root_height]
+        return (
+            [self.contact_position, self.contact_orientation]
+            + balance
+            + [
+                self.torque_limit,
+                self.link_distance,
+                self.root_height,
+            ]
+        )
 
     @property
     def linear_constraints(self) -> list:
         """Constraints linear in w alone (exact in the QP)."""
-        if self.params.kinematics_only:
-            return []
         return [self.cone]
 
     @property
@@ -349,7 +390,7 @@ class PoseProblem:
         even share of the weight (less what the hands carry) for a new contact foot."""
         feet = [n for n in self.wrench_names if n in FEET]
         hands_fz = sum(self.hand_references.get(h, np.zeros(6))[5] for h in HANDS)
-        share = max(self.model.weight + hands_fz, 0.0) / max(1, len(feet))
+        share = max(self.model.weight - hands_fz, 0.0) / max(1, len(feet))
         w = []
         for name in self.wrench_names:
             if name in self.hand_references:
@@ -442,19 +483,28 @@ class SqpBackend:
         self._damping = p.sqp_damping
         merit = self.Merit(problem, x)
         accepted = 0
+        failed_qps = 0
         step_size = np.inf
         done = 0
         while done < iterations:
             done += 1
             step = self._Step(problem, x, radius, theta_free=True)
             if step is None:
-                return x, SolveInfo(False, done, f"{self.solver_name}: QP failed", self.solver_name)
+                # A QP the solver could not finish: retry in a smaller region, fail if none works.
+                failed_qps += 1
+                radius *= 0.25
+                if radius < 1e-4 or done == iterations:
+                    if accepted == 0:
+                        return x, SolveInfo(False, done, f"{self.solver_name}: QP failed", self.solver_name)
+                    break
+                continue
             delta, predicted, at_boundary = step
             step_size = float(np.max(np.abs(delta), initial=0.0))
             if step_size < p.sqp_step_tolerance or predicted < 1e-9 * (1.0 + merit):
                 break
-            candidate = self._Apply(problem, x, delta, theta_free=True)
-            candidate = self.OptimalWrenches(problem, candidate)
+            candidate = self.OptimalWrenches(
+                problem, self.RestoreContacts(problem, self._Apply(problem, x, delta, True))
+            )
             new_merit = self.Merit(problem, candidate)
             if new_merit >= merit:
                 # Second-order correction: the same QP with the constraints shifted by their
@@ -469,7 +519,8 @@ class SqpBackend:
                 corrected = self._Step(problem, x, radius, theta_free=True, shift=shift)
                 if corrected is not None:
                     done += 1
-                    soc = self.OptimalWrenches(problem, self._Apply(problem, x, corrected[0], theta_free=True))
+                    soc = self._Apply(problem, x, corrected[0], theta_free=True)
+                    soc = self.OptimalWrenches(problem, self.RestoreContacts(problem, soc))
                     soc_merit = self.Merit(problem, soc)
                     if soc_merit < new_merit:
                         candidate, new_merit = soc, soc_merit
@@ -485,10 +536,26 @@ class SqpBackend:
                 if radius < 1e-4:
                     break
         status = f"{self.solver_name}: {done} QP(s), {accepted} accepted, step {step_size:.1e}, merit {merit:.4g}"
+        if failed_qps:
+            status += f", {failed_qps} QP(s) failed"
         violations = problem.Violations(x)
         if violations and max(violations) > 1.0:
             status += f", constraint violation {max(violations):.2g} units"
         return x, SolveInfo(True, done, status, self.solver_name)
+
+    def RestoreContacts(self, problem: PoseProblem, x: Configuration, iterations: int = 3) -> Configuration:
+        """Gauss-Newton steps (least-norm in theta) back onto the contact feet's poses: a
+        linearized step leaves them off by its second-order error (millimetres)."""
+        constraints = [problem.contact_position, problem.contact_orientation]
+        if not problem.contact_position.tasks:
+            return x
+        for _ in range(iterations):
+            error = np.concatenate([problem.Value(c, x) for c in constraints])
+            if np.max(np.abs(error)) < 1e-10:
+                break
+            J = np.vstack([c.compute_jacobian(x)[0] for c in constraints])
+            x = x.Integrate(-np.linalg.lstsq(J, error, rcond=None)[0])
+        return x
 
     def OptimalWrenches(self, problem: PoseProblem, x: Configuration) -> Configuration:
         """The exact optimum over the free wrenches with theta fixed (x itself if it fails)."""
@@ -530,14 +597,17 @@ class SqpBackend:
                 continue
             residuals.append(task.weights * problem.Error(task, x))
             rows.append(task.weights[:, None] * Columns(task, task.compute_jacobian))
-        r = np.concatenate(residuals)
-        A = np.vstack(rows)
+        r = np.concatenate(residuals) if residuals else np.zeros(0)
+        A = np.vstack(rows) if rows else np.zeros((0, nt + nw))
         constraints = [c for c in problem.nonlinear_constraints if theta_free or c.depends_on_wrench]
         ns = len(constraints)
         n = nt + nw + ns
         H = np.zeros((n, n))
         g = np.zeros(n)
-        H[: nt + nw, : nt + nw] = A.T @ A + self._damping * np.eye(nt + nw)
+        # The proximal damping regularizes the linearized step; the wrench projection is an
+        # exact QP (its terms are linear in w) and needs only a trace of it.
+        damping = self._damping if theta_free else 1e-9
+        H[: nt + nw, : nt + nw] = A.T @ A + damping * np.eye(nt + nw)
         g[: nt + nw] = A.T @ r
         g[nt + nw :] = p.constraint_penalty
         lower = np.full(n, -np.inf)
@@ -569,8 +639,10 @@ class SqpBackend:
             slack = np.zeros((G.shape[0], ns))
             slack[:, c] = unit
             # lower - tol <= g + G d + u s  and  g + G d - u s <= upper + tol: the QP asks no
-            # more than the merit function rewards (tol: constraint_tolerances, in units).
-            tolerance = problem.constraint_tolerances[id(constraint)] * unit
+            # more than the merit function rewards (tol: constraint_tolerances, in units);
+            # not for the contacts and the balance, which each step restores exactly.
+            restored = constraint in (problem.contact_position, problem.contact_orientation, problem.balance)
+            tolerance = 0.0 if restored else problem.constraint_tolerances[id(constraint)] * unit
             low = (constraint.lower - value)[near] - tolerance
             high = (constraint.upper - value)[near] + tolerance
             has_low, has_high = np.isfinite(low), np.isfinite(high)
@@ -628,6 +700,12 @@ class NlpBackend:
             # SNOPT keeps a limited-memory BFGS (10 updates) above 75 variables; this problem
             # has ~80 and a wide curvature spread (feet 300/m vs torques 1/100 N m): full memory.
             self._options.SetOption(sid, "Hessian full memory", 1)
+            # Stabler LU factors of the basis (defaults 3.99): warm starts on active bounds
+            # otherwise end now and then in INFO 44, an ill-conditioned null-space basis.
+            self._options.SetOption(sid, "LU factor tolerance", 2.0)
+            self._options.SetOption(sid, "LU update tolerance", 2.0)
+            if params.nlp_time_limit > 0:
+                self._options.SetOption(sid, "Time limit", params.nlp_time_limit)
         elif params.nlp_solver == "ipopt":
             self._solver = IpoptSolver()
             self._options = SolverOptions()
@@ -648,11 +726,14 @@ class NlpBackend:
             self._options.SetOption(sid, "acceptable_tol", 1e-3)
             self._options.SetOption(sid, "acceptable_iter", 10)
             self._options.SetOption(sid, "acceptable_obj_change_tol", 1e-7)
+            if params.nlp_time_limit > 0:
+                self._options.SetOption(sid, "max_wall_time", params.nlp_time_limit)
         else:
             raise ValueError(f"unknown nlp_solver {params.nlp_solver!r}")
         self.solver_name = params.nlp_solver
         self._cache_key = None
         self._cache_value = None
+        self._gradient_evaluations = 0
 
     def Build(self, problem: PoseProblem, x: Configuration):
         """The MathematicalProgram (and its q and scaled-wrench variables), initial guess x."""
@@ -678,6 +759,7 @@ class NlpBackend:
         prog.AddBoundingBoxConstraint(lower, upper, q)
         AddUnitQuaternionConstraintOnPlant(plant, q, prog)
         context = self._drake_context
+        scaling = self.params.nlp_objective_scale
         # Kinematic tasks as Drake costs: 0.5 w_p^2 |p - p_tgt|^2 and w_o^2 (1 - cos angle)
         # (= 0.5 w_o^2 angle^2 near the target).
         for task in problem.tasks:
@@ -685,7 +767,7 @@ class NlpBackend:
                 continue
             frame = m.frames[task.frame_name]
             if task.position_weight > 0:
-                C = 0.5 * task.position_weight**2 * np.eye(3)
+                C = 0.5 * scaling * task.position_weight**2 * np.eye(3)
                 prog.AddCost(PositionCost(plant, m.world, task.target.translation(), frame, np.zeros(3), C, context), q)
             if task.orientation_weight > 0:
                 prog.AddCost(
@@ -695,7 +777,7 @@ class NlpBackend:
                         task.target.rotation(),
                         frame,
                         RotationMatrix(),
-                        task.orientation_weight**2,
+                        scaling * task.orientation_weight**2,
                         context,
                     ),
                     q,
@@ -710,27 +792,53 @@ class NlpBackend:
                 self._cache_key, self._cache_value = key, Configuration(m, values[:nq], names, w)
             return self._cache_value
 
-        def ToQSpace(J_theta, J_w, values):
-            N = m.ThetaVelocityFromQDot(values[:nq])
-            return np.hstack([J_theta @ N, J_w * scale[None, :]])
+        def Mapping(values: np.ndarray) -> np.ndarray:
+            """d theta / d q at these values (once per evaluated point)."""
+            x_ = Evaluate(values)
+            return x_.Memo("theta_from_q", lambda: m.ThetaVelocityFromQDot(values[:nq]))
 
         def StaticsCost(z):
             values, dz = _Split(z)
             x_ = Evaluate(values)
             total = 0.0
-            gradient = np.zeros(len(values)) if dz is not None else None
+            g_theta, g_w = np.zeros(m.num_theta), np.zeros(nw)
             for task in statics:
                 r = task.weights * task.compute_error(x_)
                 total += 0.5 * float(r @ r)
                 if dz is not None:
                     J_theta, J_w = task.compute_jacobian(x_)
-                    gradient += (task.weights * r) @ ToQSpace(J_theta, J_w, values)
+                    g_theta += (task.weights * r) @ J_theta
+                    g_w += (task.weights * r) @ J_w
             if dz is None:
-                return total
-            return InitializeAutoDiff(np.array([total]), (gradient @ dz)[None, :])[0, 0]
+                return scaling * total
+            self._gradient_evaluations += 1
+            gradient = np.r_[g_theta @ Mapping(values), g_w * scale]
+            return InitializeAutoDiff(np.array([scaling * total]), (scaling * gradient @ dz)[None, :])[0, 0]
 
         prog.AddCost(StaticsCost, variables)
-        constraints = problem.nonlinear_constraints
+        # Contact feet: Drake's PositionConstraint (equal bounds) for the positions; the
+        # orientation rows (axis-angle, smooth at zero, unlike OrientationConstraint's
+        # angle bound) stay with the Python constraint.
+        for task in problem.contact_position.tasks:
+            p_target = task.target.translation()
+            prog.AddConstraint(
+                PositionConstraint(plant, m.world, p_target, p_target, m.frames[task.frame_name], np.zeros(3), context),
+                q,
+            )
+        constraints = [c for c in problem.nonlinear_constraints if c is not problem.contact_position]
+        # Link pairs far apart at the warm start (a solve moves the links a few centimetres)
+        # are left out, which saves most closest-point computations.
+        far = problem.link_distance.lower + 0.3
+        near = [
+            p
+            for p, d in zip(problem.link_distance.pairs, problem.link_distance.compute_value(x), strict=True)
+            if d < far[0]
+        ]
+        constraints = [
+            LinkDistanceConstraint(near, problem.params.link_distance_margin) if c is problem.link_distance else c
+            for c in constraints
+        ]
+        constraints = [c for c in constraints if c.lower.size]
         if constraints:
             c_lower = np.concatenate([c.lower for c in constraints])
             c_upper = np.concatenate([c.upper for c in constraints])
@@ -741,7 +849,10 @@ class NlpBackend:
                 g = np.concatenate([c.compute_value(x_) for c in constraints])
                 if dz is None:
                     return g
-                J = np.vstack([ToQSpace(*c.compute_jacobian(x_), values) for c in constraints])
+                jacobians = [c.compute_jacobian(x_) for c in constraints]
+                J_theta = np.vstack([J[0] for J in jacobians])
+                J_w = np.vstack([J[1] for J in jacobians])
+                J = np.hstack([J_theta @ Mapping(values), J_w * scale[None, :]])
                 return InitializeAutoDiff(g, J @ dz)
 
             prog.AddConstraint(StaticsConstraints, c_lower, c_upper, variables, description="statics")
@@ -757,21 +868,46 @@ class NlpBackend:
         return prog, q, w_hat, scale
 
     def Solve(self, problem: PoseProblem, x: Configuration):
+        solution, info, numerical = self._SolveOnce(problem, x)
+        if not info.success and numerical:
+            # SNOPT's basis factorization sometimes fails at a warm start sitting exactly on
+            # its bounds (INFO 41-44, after a few evaluations): retry once from just inside.
+            j = self.model.joints
+            q = x.q.copy()
+            body = j.q_index[: j.num_body_joints]
+            q[body] = np.clip(q[body], problem.joint_lower + 1e-4, problem.joint_upper - 1e-4)
+            retry, retry_info, _ = self._SolveOnce(problem, Configuration(self.model, q, x.wrench_names, x.w))
+            retry_info.status = f"{retry_info.status} (retried after: {info.status})"
+            retry_info.iterations += info.iterations
+            solution, info = retry, retry_info
+        return solution, info
+
+    def _SolveOnce(self, problem: PoseProblem, x: Configuration):
         m = self.model
         names = problem.wrench_names
         prog, q, w_hat, scale = self.Build(problem, x)
         nw = len(scale)
+        self._gradient_evaluations = 0
         result = self._solver.Solve(prog, None, self._options)
         q_opt = result.GetSolution(q)
         w_opt = (result.GetSolution(w_hat) * scale).reshape(len(names), 6) if nw else np.zeros((0, 6))
         solution = Configuration(m, q_opt, names, w_opt)
         details = result.get_solver_details()
-        iterations = _NlpIterations(details)
-        ok = result.is_success() and np.all(np.isfinite(q_opt)) and np.all(np.isfinite(w_opt))
-        status = f"{self.solver_name}: {result.get_solution_result().name}, cost {result.get_optimal_cost():.4g}"
+        finite = bool(np.all(np.isfinite(q_opt)) and np.all(np.isfinite(w_opt)))
+        ok = result.is_success() and finite
+        cost = result.get_optimal_cost() / self.params.nlp_objective_scale
+        status = f"{self.solver_name}: {result.get_solution_result().name}, cost {cost:.4g}"
+        if not ok and finite and result.get_solution_result() == SolutionResult.kIterationLimit:
+            # Out of iterations (or time) at a feasible point: better than the last tick's.
+            ok = not result.GetInfeasibleConstraintNames(prog, 1e-5)
+            status += ", not converged, feasible" if ok else ", not converged, infeasible"
+        numerical = False
         if hasattr(details, "info"):
-            status += f", info {details.info}"
-        return solution, SolveInfo(bool(ok), iterations, status, self.solver_name)
+            status += f" (SNOPT info {details.info})"
+            numerical = int(details.info) in (41, 42, 43, 44)
+        # Neither solver's details give an iteration count: report gradient evaluations.
+        status += f", {self._gradient_evaluations} gradient evaluations"
+        return solution, SolveInfo(bool(ok), self._gradient_evaluations, status, self.solver_name), numerical
 
 
 def _Split(z):
@@ -779,13 +915,6 @@ def _Split(z):
     if z.dtype == object:
         return ExtractValue(z).ravel(), ExtractGradient(z)
     return np.asarray(z, dtype=float), None
-
-
-def _NlpIterations(details) -> int:
-    for attribute in ("iterations", "iteration_count"):
-        if hasattr(details, attribute):
-            return int(getattr(details, attribute))
-    return 0
 
 
 # ------------------------------------------------------------------ the system
@@ -987,8 +1116,6 @@ class OptPoseGenerator(LeafSystem):
         j = self._model.joints
         base = j.floating_q.start
         quaternion = x.q[base : base + 4]
-        from pydrake.common.eigen_geometry import Quaternion
-
         X_WPelvis = RigidTransform(
             RotationMatrix(Quaternion(quaternion / np.linalg.norm(quaternion))), x.q[base + 4 : base + 7]
         )

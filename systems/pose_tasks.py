@@ -28,6 +28,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
@@ -214,9 +215,19 @@ class PoseModel:
         return N
 
 
-def _Quaternion(wxyz):
-    from pydrake.common.eigen_geometry import Quaternion
+def _Cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross products of (n, 3) arrays (np.cross is slow for small arrays)."""
+    return np.stack(
+        [
+            a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
+            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
+        ],
+        axis=1,
+    )
 
+
+def _Quaternion(wxyz):
     v = np.asarray(wxyz, dtype=float)
     return Quaternion(v / np.linalg.norm(v))
 
@@ -257,12 +268,10 @@ class Configuration:
             self._cache[key] = compute()
         return self._cache[key]
 
-    _Cached = Memo
-
     # --- kinematics
     def Pose(self, frame_name: str) -> RigidTransform:
         m = self.model
-        return self._Cached(("X", frame_name), lambda: m.frames[frame_name].CalcPoseInWorld(m.context))
+        return self.Memo(("X", frame_name), lambda: m.frames[frame_name].CalcPoseInWorld(m.context))
 
     def Jacobian(self, frame_name: str) -> np.ndarray:
         """Spatial velocity Jacobian [w; v] (6 x 39) of the frame's origin, world frame."""
@@ -274,7 +283,7 @@ class Configuration:
             )
             return J[:, m.theta_v]
 
-        return self._Cached(("J", frame_name), compute)
+        return self.Memo(("J", frame_name), compute)
 
     def PointJacobian(self, body, p_BP: np.ndarray) -> np.ndarray:
         m = self.model
@@ -286,11 +295,11 @@ class Configuration:
 
     def BodyPose(self, body) -> RigidTransform:
         m = self.model
-        return self._Cached(("B", int(body.index())), lambda: m.plant.EvalBodyPoseInWorld(m.context, body))
+        return self.Memo(("B", int(body.index())), lambda: m.plant.EvalBodyPoseInWorld(m.context, body))
 
     def Com(self) -> np.ndarray:
         m = self.model
-        return self._Cached("com", lambda: m.plant.CalcCenterOfMassPositionInWorld(m.context))
+        return self.Memo("com", lambda: m.plant.CalcCenterOfMassPositionInWorld(m.context))
 
     def ComJacobian(self) -> np.ndarray:
         m = self.model
@@ -301,7 +310,7 @@ class Configuration:
             )
             return J[:, m.theta_v]
 
-        return self._Cached("J_com", compute)
+        return self.Memo("J_com", compute)
 
     # --- statics
     def GeneralizedForce(self) -> np.ndarray:
@@ -318,7 +327,7 @@ class Configuration:
                 G = G + self.Jacobian(name).T @ self.w[k]
             return G
 
-        return self._Cached("G", compute)
+        return self.Memo("G", compute)
 
     def GeneralizedForceJacobian(self) -> tuple[np.ndarray, np.ndarray]:
         r"""(dG/dtheta (39 x 39), dG/dw (39 x 6 n_w)), analytically.
@@ -351,15 +360,14 @@ class Configuration:
         def compute():
             return self._ComputeGeneralizedForceJacobian()
 
-        return self._Cached("dG", compute)
+        return self.Memo("dG", compute)
 
     def _ComputeGeneralizedForceJacobian(self):
         m = self.model
         m.Activate(self)
         poses = m.plant.get_body_poses_output_port().Eval(m.context)
-        X = [poses[i] for i in m._body_list_index]
-        R_WB = np.array([x.rotation().matrix() for x in X])
-        p_WB = np.array([x.translation() for x in X])
+        X = np.array([poses[i].GetAsMatrix34() for i in m._body_list_index])
+        R_WB, p_WB = X[:, :, :3], X[:, :, 3]
         x_com = p_WB + np.einsum("kab,kb->ka", R_WB, m._body_com)
         F_grav = m._body_mass[:, None] * GRAVITY[None, :]
         n_w = len(self.wrench_names)
@@ -375,19 +383,18 @@ class Configuration:
         a = np.einsum("jab,jbc,jc->ja", R_child, m._joint_R_BM, m._joint_axis_M)
         p = p_WB[m._joint_child_position] + np.einsum("jab,jb->ja", R_child, m._joint_p_BM)
         S = member @ forces
-        T = member @ np.cross(points, forces) + ee_in @ n_ee
+        T = member @ _Cross(points, forces) + ee_in @ n_ee
         P = np.einsum("ik,ka,kb->iab", member, points, forces)
-        V = T - np.cross(p, S)
+        V = T - _Cross(p, S)
         trace = np.einsum("iaa->i", P)
         pS = np.einsum("ia,ia->i", p, S)
         D = np.einsum("iab,ib->ia", P, a) - p * np.einsum("ia,ia->i", S, a)[:, None] - a * (trace - pS)[:, None]
         c = (
-            np.cross(a, V)
+            _Cross(a, V)
             + np.einsum("iba,ib->ia", P, a)
             - S * np.einsum("ia,ia->i", p, a)[:, None]
             - a * (trace - pS)[:, None]
         )
-        nj = m.num_body_joints
         dG = np.zeros((m.num_theta, m.num_theta))
         dG[6:, 6:] = m._ancestor * (c @ a.T) + m._descendant_or_self * (a @ D.T)
         dG[6:, 0:3] = c
@@ -397,7 +404,6 @@ class Configuration:
         P_all = points.T @ forces
         dG[0:3, 6:] = D.T
         dG[0:3, 0:3] = P_all - np.outer(p_B, S_all) - (np.trace(P_all) - p_B @ S_all) * np.eye(3)
-        assert dG.shape[0] == 6 + nj
         return dG, self.GeneralizedForceWrenchJacobian()
 
     def GeneralizedForceWrenchJacobian(self) -> np.ndarray:
@@ -409,7 +415,7 @@ class Configuration:
                 dG_dw[:, 6 * k : 6 * k + 6] = self.Jacobian(name).T
             return dG_dw
 
-        return self._Cached("dG_dw", compute)
+        return self.Memo("dG_dw", compute)
 
 
 # ---------------------------------------------------------- tasks, constraints
@@ -602,6 +608,40 @@ class PostureTask(Task):
 
 
 # ------------------------------------------------------------------ constraints
+class ContactPoseConstraint(Constraint):
+    r"""A foot in contact stays at its contact pose (the ground holds it): the position
+    or the orientation rows of FrameTask's error are zero,
+    :math:`p^{tgt}_m - p_m(\theta) = 0` or :math:`a(R^{tgt}_m R_m(\theta)^T) = 0`."""
+
+    def __init__(self, part: str):
+        if part not in ("position", "orientation"):
+            raise ValueError(part)
+        self.part = part
+        self.tasks: list[FrameTask] = []
+        self.lower = self.upper = np.zeros(0)
+
+    def set_contacts(self, contacts: list[tuple[str, RigidTransform]]):
+        weights = (1.0, 0.0) if self.part == "position" else (0.0, 1.0)
+        self.tasks = []
+        for name, X_WT in contacts:
+            task = FrameTask(name, *weights)
+            task.set_target(X_WT)
+            self.tasks.append(task)
+        self.lower = self.upper = np.zeros(3 * len(self.tasks))
+
+    def compute_value(self, configuration):
+        if not self.tasks:
+            return np.zeros(0)
+        return np.concatenate([task.compute_error(configuration) for task in self.tasks])
+
+    def compute_jacobian(self, configuration):
+        m = configuration.model
+        if not self.tasks:
+            return np.zeros((0, m.num_theta)), np.zeros((0, configuration.num_wrench))
+        J = np.vstack([task.compute_jacobian(configuration)[0] for task in self.tasks])
+        return J, np.zeros((J.shape[0], configuration.num_wrench))
+
+
 class JointTorqueLimit(Constraint):
     r"""Joint torque limits (eq:minmax-torque): :math:`|\tau_i(\theta, w)| \le s\,\tau_{max,i}`."""
 
