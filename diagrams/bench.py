@@ -46,9 +46,11 @@ def BenchWholeBodyController(scenario_name: str = "squat", duration: float = 4.0
 def RunBench(push: bool = False) -> dict:
     """The benchmark figures; with ``push``, also the largest survived pushes (slow)."""
     from wbil.diagrams.bench_hfpg import BenchHighFreqPoseGenerator
+    from wbil.diagrams.bench_opg import BenchOptPoseGenerator
 
     results = BenchWholeBodyController()
     results.update(BenchHighFreqPoseGenerator())
+    results.update(BenchOptPoseGenerator())
     if push:
         for direction in ("front", "back", "side"):
             results[f"push_{direction}_max_Ns"] = LargestSurvivedPush(direction)

@@ -51,6 +51,6 @@ def test_bench_json_reports_component_percentiles():
     result = _Run("bench", "--json")
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout.strip().splitlines()[-1])
-    for component in ("wbc_step", "hfpg_solve"):
+    for component in ("wbc_step", "hfpg_solve", "opg_sqp_tick", "opg_nlp_solve"):
         p50, p95 = report[f"{component}_ms_p50"], report[f"{component}_ms_p95"]
         assert 0.0 < p50 <= p95
