@@ -105,6 +105,11 @@ class HighFreqPoseGeneratorParams:
     # solve drifts along the redundant trunk directions (leaning the chest forward to
     # reach, seen in closed loop) and carries the COM off the OPG's.
     trunk_posture_weight: float = 0.02
+    # The OPG's posture (legs, floating base, the posture to stay near) changes in steps
+    # at the OPG rate; the HFPG blends each new one in linearly over this time (s; the
+    # OPG period; 0: none), so the legs move smoothly instead of jumping every 0.1 s
+    # (a jump of the pelvis target asks for accelerations beyond g: the feet unload).
+    opg_blend_time: float = 0.1
     # SNOPT settings (measured with diagrams/bench_hfpg.py).
     major_optimality_tolerance: float = 1e-3
     major_iterations_limit: int = 60
@@ -162,6 +167,12 @@ class _HfpgState:
     q_command: np.ndarray
     # A usable OPG solution has arrived (before that, an unusable one is no failure).
     had_opg: bool = False
+    # The OPG posture blend (see HighFreqPoseGeneratorParams.opg_blend_time): from
+    # (q, X_WPelvis) at blend_start toward the OPG solution stamped blend_stamp.
+    blend_from: tuple | None = None
+    blend_start: float = 0.0
+    blend_stamp: float | None = None
+    blend_to: tuple | None = None
 
     def __deepcopy__(self, memo):
         # Drake copies abstract state on every update; updates replace members and
@@ -373,6 +384,31 @@ class HighFreqPoseGenerator(LeafSystem):
         state.get_mutable_abstract_state(self._state_index).set_value(s)
         state.get_mutable_discrete_state(self._q_command_index).set_value(s.q_command)
 
+    def _Blend(self, s: _HfpgState, opg: PoseSolution, now: float):
+        """The OPG posture blended toward its latest solution (updates the blend in s)."""
+        T = self._params.opg_blend_time
+        if T <= 0.0:
+            return opg.q, opg.X_WPelvis
+        if s.blend_stamp != opg.time or s.blend_from is None:
+            if s.blend_from is None:
+                start = (np.array(opg.q, dtype=float), opg.X_WPelvis)
+            else:
+                start = self._BlendAt(s, now)
+            s.blend_from, s.blend_start, s.blend_stamp = start, now, opg.time
+            s.blend_to = (np.array(opg.q, dtype=float), opg.X_WPelvis)
+        return self._BlendAt(s, now)
+
+    def _BlendAt(self, s: _HfpgState, now: float):
+        a = min(1.0, max(0.0, (now - s.blend_start) / self._params.opg_blend_time))
+        (q0, X0), (q1, X1) = s.blend_from, s.blend_to
+        if a >= 1.0:
+            return q1, X1
+        if a <= 0.0:
+            return q0, X0
+        quaternion = X0.rotation().ToQuaternion().slerp(a, X1.rotation().ToQuaternion())
+        X = RigidTransform(RotationMatrix(quaternion), (1 - a) * X0.translation() + a * X1.translation())
+        return (1 - a) * q0 + a * q1, X
+
     def _OpgIsUsable(self, opg) -> bool:
         return (
             isinstance(opg, PoseSolution)
@@ -388,7 +424,8 @@ class HighFreqPoseGenerator(LeafSystem):
         opg = self._opg_solution_port.Eval(context)
         status = copy.copy(previous.status)
         status.time = now
-        s = _HfpgState(q_upper=previous.q_upper, status=status, q_command=previous.q_command, had_opg=previous.had_opg)
+        s = copy.copy(previous)
+        s.status = status
 
         def Hold(reason: str) -> _HfpgState:
             status.held, status.success, status.status = True, False, reason
@@ -404,7 +441,8 @@ class HighFreqPoseGenerator(LeafSystem):
                 return s
             return Hold("holding: OPG solution unusable (no solution, wrong size or not finite)")
         s.had_opg = True
-        q_command = np.array(opg.q, dtype=float)
+        opg_q, X_WPelvis = self._Blend(s, opg, now)
+        q_command = np.array(opg_q, dtype=float)
         fingers_ok = True
         if self._q_fingers_port.HasValue(context):
             q_fingers = np.asarray(self._q_fingers_port.Eval(context), dtype=float)
@@ -413,7 +451,7 @@ class HighFreqPoseGenerator(LeafSystem):
             else:
                 fingers_ok = False
                 q_command[self._fingers] = previous.q_command[self._fingers]
-        status.X_WPelvis = opg.X_WPelvis
+        status.X_WPelvis = X_WPelvis
         status.wrenches = opg.wrenches
         status.contact_links = opg.contact_links
         if not isinstance(targets, EndEffectorTargets) or not targets.valid:
@@ -427,7 +465,7 @@ class HighFreqPoseGenerator(LeafSystem):
         if not all(_PoseIsFinite(X) for X in hands) or not _Finite(targets.R_WHead.matrix()):
             return Hold("holding: hand or head targets missing or not finite")
 
-        X_PW = opg.X_WPelvis.inverse()
+        X_PW = X_WPelvis.inverse()
         X_PHands = [X_PW @ X for X in hands]
         R_PHead = X_PW.rotation() @ targets.R_WHead
         q_upper_opg = q_command[self._upper]

@@ -86,3 +86,19 @@ def test_context_level_update(setup):
     dut.get_input_port().FixValue(context, bad)
     simulator.AdvanceTo(2.0)
     assert dut.get_output_port().Eval(context).mode == RIGHT_SUPPORT
+
+
+def test_height_difference_is_measured_in_the_feet_frames_not_the_tilted_pelvis(setup):
+    """The OPG may roll the pelvis over the stance foot; a lifted foot must still count."""
+    from pydrake.math import RigidTransform, RotationMatrix
+
+    joints, q0 = setup
+    dut = FootStepCommander(q_initial=q0)
+    X_PL, X_PR = dut.FeetInPelvis(_LiftLeft(q0, 0.08))
+    # The same feet seen from a pelvis rolled 0.3 rad (as the OPG tilts it over the stance foot).
+    X_TP = RigidTransform(RotationMatrix.MakeXRotation(-0.3))
+    tilted = (X_TP @ X_PL, X_TP @ X_PR)
+    assert abs(tilted[0].translation()[2] - tilted[1].translation()[2]) < 0.06  # no switch in P
+    dut.FeetInPelvis = lambda q: tilted
+    mode = dut.NextMode(ContactMode(), q0, 1.0)
+    assert mode.mode == RIGHT_SUPPORT

@@ -360,3 +360,24 @@ def test_each_tick_warm_starts_from_the_last_solution_in_state():
     for k in range(1, len(guesses)):
         np.testing.assert_array_equal(guesses[k], solutions[k - 1])
     assert len(guesses) >= 3
+
+
+def test_a_new_opg_posture_is_blended_in_over_the_opg_period():
+    """Legs and pelvis move from the previous OPG posture to the new one linearly over
+    ``opg_blend_time`` (0.1 s = 3 ticks at 30 Hz), not in one jump."""
+    h = _Harness()
+    h.opg = _Opg(time=0.0)
+    h.Tick()
+    q_low = _Reset()
+    knee = JOINT_NAMES.index("RLEG_JOINT3")
+    q_low[knee] += 0.3
+    X_low = RigidTransform(X_WPELVIS.rotation(), X_WPELVIS.translation() - [0.0, 0.0, 0.06])
+    h.opg = _Opg(q_low, X_low, time=h.ticks * h.period)
+    z0 = X_WPELVIS.translation()[2]
+    fractions = []
+    for _ in range(4):
+        q = h.Tick()
+        fractions.append((z0 - h.Status().X_WPelvis.translation()[2]) / 0.06)
+        assert (q[knee] - _Reset()[knee]) / 0.3 == pytest.approx(fractions[-1], abs=1e-9)
+    # The blend starts at the tick that first sees the new solution: 0, 1/3, 2/3, then there.
+    np.testing.assert_allclose(fractions, [0.0, 1 / 3, 2 / 3, 1.0], atol=1e-6)
