@@ -15,3 +15,17 @@ def test_pose_generators_run_in_closed_loop_and_hold_the_start_posture():
     assert result["opg_solve_ms_p50"] is not None and result["hfpg_solve_ms_p50"] is not None
     for hand, error in result["hand_error_rms_m"].items():
         assert error < 0.03, hand
+
+
+@pytest.mark.slow
+def test_reach_down_then_stand_on_one_foot_through_the_pose_generators():
+    """Issue 4's closed loop: hands 30 cm forward and 40 cm down, then the left foot up 10 cm
+    and back, TargetPoseGenerator -> OPG (sqp) -> HFPG -> FootStepCommander / WBC."""
+    result = RunSimulation(LoadScenario("reach_and_step"))
+    assert not result["fell"]
+    assert result["mode_switches"] == 2  # to one leg and back
+    assert result["single_support_s"] > 2.0
+    assert result["opg_failures"] == 0 and result["hfpg_failures"] == 0
+    # A regression bound: the goal is 2 cm RMS, not met yet (about 5-6 cm, see docs/opg.md).
+    for hand, error in result["hand_error_rms_m"].items():
+        assert error < 0.08, hand
