@@ -389,7 +389,13 @@ class HighFreqPoseGenerator(LeafSystem):
         T = self._params.opg_blend_time
         if T <= 0.0:
             return opg.q, opg.X_WPelvis
-        if s.blend_stamp != opg.time or s.blend_from is None:
+        new = (
+            s.blend_from is None
+            or s.blend_stamp != opg.time
+            or not np.array_equal(s.blend_to[0], opg.q)
+            or not np.array_equal(s.blend_to[1].GetAsMatrix34(), opg.X_WPelvis.GetAsMatrix34())
+        )
+        if new:
             if s.blend_from is None:
                 start = (np.array(opg.q, dtype=float), opg.X_WPelvis)
             else:

@@ -381,3 +381,15 @@ def test_a_new_opg_posture_is_blended_in_over_the_opg_period():
         assert (q[knee] - _Reset()[knee]) / 0.3 == pytest.approx(fractions[-1], abs=1e-9)
     # The blend starts at the tick that first sees the new solution: 0, 1/3, 2/3, then there.
     np.testing.assert_allclose(fractions, [0.0, 1 / 3, 2 / 3, 1.0], atol=1e-6)
+
+
+def test_a_new_opg_posture_with_the_same_time_stamp_is_still_blended_in():
+    h = _Harness()
+    h.opg = _Opg()
+    h.Tick()
+    knee = JOINT_NAMES.index("RLEG_JOINT3")
+    q_new = _Reset()
+    q_new[knee] += 0.3
+    h.opg = _Opg(q_new)  # same (default) time stamp, new posture
+    q = h.Tick(4)
+    assert q[knee] == pytest.approx(q_new[knee])
