@@ -178,6 +178,9 @@ class _WbcState:
     ik_com_gain: np.ndarray | None = None
     u: np.ndarray | None = None
     qp_ok: bool = True
+    # The measured ZMP and hand poses of the last model update.
+    zmp: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    hands_W: list | None = None
     # The commanded posture's COM relative to its feet (xy, see _DoubleCenter).
     com_commanded_offset: np.ndarray = field(default_factory=lambda: np.zeros(2))
 
@@ -492,25 +495,34 @@ class WholeBodyController(LeafSystem):
         v_com = plant.CalcCenterOfMassTranslationalVelocityInWorld(meas)
         X_WPelvis = self._pelvis.EvalPoseInWorld(meas)
 
-        # --- Foot sensors: ZMP and which feet carry weight.
+        # Model-update tick (every model_update_divider-th): also the slow estimators.
+        full = s.tick % max(1, p.model_update_divider) == 0 or s.ik_q_leg is None
+        dt_full = p.period * max(1, p.model_update_divider)
+
+        # --- Foot sensors: which feet carry weight (every tick); the ZMP (model updates).
         ankle = [np.asarray(port.Eval(context)) for port in self._ankle_ports]
         fz = [float((X.rotation().matrix() @ w[:3])[2]) for X, w in zip(feet_meas, ankle, strict=True)]
         loaded = [f > p.touchdown_force for f in fz]
-        zmp, _ = ZmpFromFootWrenches(feet_meas, ankle, [ANKLE_SENSOR_ABOVE_FOOT] * 2)
+        if full:
+            s.zmp, _ = ZmpFromFootWrenches(feet_meas, ankle, [ANKLE_SENSOR_ABOVE_FOOT] * 2)
+        zmp = s.zmp
 
-        # --- Hand forces from the wrist sensors (item 1), low-passed.
-        alpha = min(1.0, p.period / p.hand_force_time_constant)
-        hands_W = [h.CalcPoseInWorld(meas) for h in self._hands]
-        for k, port in enumerate(self._wrist_ports):
-            wrench = np.asarray(port.Eval(context))
-            R = self._hand_bodies[k].EvalPoseInWorld(meas).rotation().matrix()
-            f_env = R @ wrench[:3] + np.array([0.0, 0.0, self._hand_mass[k] * G])
-            if _Finite(f_env):
-                s.hand_forces = s.hand_forces.copy()
-                s.hand_forces[k] = (1 - alpha) * s.hand_forces[k] + alpha * f_env
-                a = min(1.0, p.period / p.hand_force_fast_time_constant) if s.tick > 0 else 1.0
-                s.hand_forces_fast = s.hand_forces_fast.copy()
-                s.hand_forces_fast[k] = (1 - a) * s.hand_forces_fast[k] + a * f_env
+        # --- Hand forces from the wrist sensors (item 1), low-passed (model updates).
+        if full:
+            alpha = min(1.0, dt_full / p.hand_force_time_constant)
+            hands_W = [h.CalcPoseInWorld(meas) for h in self._hands]
+            s.hands_W = hands_W
+            for k, port in enumerate(self._wrist_ports):
+                wrench = np.asarray(port.Eval(context))
+                R = self._hand_bodies[k].EvalPoseInWorld(meas).rotation().matrix()
+                f_env = R @ wrench[:3] + np.array([0.0, 0.0, self._hand_mass[k] * G])
+                if _Finite(f_env):
+                    s.hand_forces = s.hand_forces.copy()
+                    s.hand_forces[k] = (1 - alpha) * s.hand_forces[k] + alpha * f_env
+                    a = min(1.0, dt_full / p.hand_force_fast_time_constant) if s.tick > 0 else 1.0
+                    s.hand_forces_fast = s.hand_forces_fast.copy()
+                    s.hand_forces_fast[k] = (1 - a) * s.hand_forces_fast[k] + a * f_env
+        hands_W = s.hands_W
 
         # --- Support phase machine.
         mode: ContactMode = self._contact_mode_port.Eval(context)
@@ -553,11 +565,11 @@ class WholeBodyController(LeafSystem):
         s.com_static_velocity = s.com_static_velocity + c_ddot * p.period
         step = s.com_static_velocity * p.period
         c_static = s.com_static + step
-        if _Finite(zmp) and s.phase in ("double", "left", "right"):
+        if full and _Finite(zmp) and s.phase in ("double", "left", "right"):
             reference = c_nominal + c_load
             error = zmp[:2] - np.array(polygon.Clamp(reference[0], reference[1], p.com_margin))
             s.zmp_integral = _Clip(
-                s.zmp_integral - p.zmp_integral_gain * p.period * error, -p.zmp_integral_limit, p.zmp_integral_limit
+                s.zmp_integral - p.zmp_integral_gain * dt_full * error, -p.zmp_integral_limit, p.zmp_integral_limit
             )
         # DCM feedback: the COM velocity part of the DCM (xi - c = c_dot / omega), low-passed,
         # moves the COM target against it. (The position part is held by the stiff
@@ -571,7 +583,6 @@ class WholeBodyController(LeafSystem):
 
         # --- Inverse kinematics: support feet held, COM, pelvis (item 3). Between model
         # updates the legs follow the COM target through the IK's linear sensitivity.
-        full = s.tick % max(1, p.model_update_divider) == 0 or s.ik_q_leg is None
         s.tick += 1
         if full:
             q_leg = self._SolveLegs(s, q_cmd, mode, supports, c_target, now)
