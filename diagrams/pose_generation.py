@@ -62,6 +62,7 @@ def AddPoseGeneration(
     builder.Connect(tpg.GetOutputPort("targets"), opg.GetInputPort("targets"))
     builder.Connect(tpg.GetOutputPort("targets"), hfpg.GetInputPort("targets"))
     builder.Connect(opg.GetOutputPort("pose_solution"), hfpg.GetInputPort("opg_solution"))
+    builder.Connect(station.GetOutputPort("state"), hfpg.GetInputPort("state"))
     return PoseGenerationSystems(tpg, opg, hfpg)
 
 

@@ -53,6 +53,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.common.eigen_geometry import Quaternion
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.inverse_kinematics import InverseKinematics
@@ -110,6 +111,14 @@ class HighFreqPoseGeneratorParams:
     # OPG period; 0: none), so the legs move smoothly instead of jumping every 0.1 s
     # (a jump of the pelvis target asks for accelerations beyond g: the feet unload).
     opg_blend_time: float = 0.1
+    # Solve the arms from the measured pelvis (input ``state``, when connected) rather
+    # than the OPG's: the hands track their world targets even where the balance
+    # controller moves the base away from the OPG's plan. Off by default: in the
+    # reach_and_step loop it brings the hand error from 5-6 cm to 1.8 cm RMS, but the
+    # robot then leaves the ground for a few tens of ms at the start of the reach (not
+    # understood yet); with the 0.2 s filter below the error is 4.5 cm and the hop stays.
+    hands_in_measured_pelvis: bool = False
+    measured_pelvis_time_constant: float = 0.2
     # SNOPT settings (measured with diagrams/bench_hfpg.py).
     major_optimality_tolerance: float = 1e-3
     major_iterations_limit: int = 60
@@ -173,6 +182,8 @@ class _HfpgState:
     blend_start: float = 0.0
     blend_stamp: float | None = None
     blend_to: tuple | None = None
+    # The low-passed measured pelvis pose (hands_in_measured_pelvis).
+    pelvis_filtered: RigidTransform | None = None
 
     def __deepcopy__(self, memo):
         # Drake copies abstract state on every update; updates replace members and
@@ -180,6 +191,11 @@ class _HfpgState:
         twin = copy.copy(self)
         twin.status = copy.copy(self.status)
         return twin
+
+
+def _Lerp(X0: RigidTransform, X1: RigidTransform, a: float) -> RigidTransform:
+    quaternion = X0.rotation().ToQuaternion().slerp(a, X1.rotation().ToQuaternion())
+    return RigidTransform(RotationMatrix(quaternion), (1 - a) * X0.translation() + a * X1.translation())
 
 
 def _Finite(*arrays) -> bool:
@@ -267,6 +283,10 @@ class HighFreqPoseGenerator(LeafSystem):
             name="opg_solution", model_value=AbstractValue.Make(PoseSolution())
         )
         self._q_fingers_port = self.DeclareVectorInputPort(name="q_fingers_commanded", size=len(HAND_JOINT_NAMES))
+        rj = self._robot_joints
+        self._state_port = self.DeclareVectorInputPort(
+            name="state", size=rj.num_model_positions + rj.num_model_velocities
+        )
 
         initial = _HfpgState(
             q_upper=None,
@@ -297,9 +317,11 @@ class HighFreqPoseGenerator(LeafSystem):
         return self._upper.copy()
 
     def _FingerLimits(self):
-        # The private plant has its fingers welded; their limits come from the full robot.
+        # The private plant has its fingers welded; their limits come from the full robot
+        # (whose joint map also reads the pelvis from a measured robot state).
         plant, model = MakeControllerPlant()
         joints = RobotJoints(plant, model)
+        self._robot_joints = joints
         return joints.lower[self._fingers], joints.upper[self._fingers]
 
     def _CalcStatus(self, context, output):
@@ -383,6 +405,26 @@ class HighFreqPoseGenerator(LeafSystem):
         s = self._Step(previous, context)
         state.get_mutable_abstract_state(self._state_index).set_value(s)
         state.get_mutable_discrete_state(self._q_command_index).set_value(s.q_command)
+
+    def _SolvePelvis(self, context, s: _HfpgState, X_WPelvis_opg: RigidTransform) -> RigidTransform:
+        """The pelvis the arms are solved from: the measured one when ``state`` is
+        connected and ``hands_in_measured_pelvis`` is set (the hands then track their
+        world targets wherever the balance controller puts the base), else the OPG's."""
+        if not (self._params.hands_in_measured_pelvis and self._state_port.HasValue(context)):
+            return X_WPelvis_opg
+        x = np.asarray(self._state_port.Eval(context), dtype=float)
+        q = x[self._robot_joints.floating_q_model]
+        if not _Finite(q) or np.linalg.norm(q[:4]) < 1e-6:
+            return X_WPelvis_opg
+        X_measured = RigidTransform(Quaternion(q[:4] / np.linalg.norm(q[:4])), q[4:])
+        # Low-passed (measured_pelvis_time_constant): the arms answer the base's slow
+        # drift, not its sway (answering that at 30 Hz shook the robot off its feet).
+        if s.pelvis_filtered is None:
+            s.pelvis_filtered = X_measured
+        else:
+            a = min(1.0, self._params.period / max(self._params.measured_pelvis_time_constant, 1e-9))
+            s.pelvis_filtered = _Lerp(s.pelvis_filtered, X_measured, a)
+        return s.pelvis_filtered
 
     def _Blend(self, s: _HfpgState, opg: PoseSolution, now: float):
         """The OPG posture blended toward its latest solution (updates the blend in s)."""
@@ -471,7 +513,7 @@ class HighFreqPoseGenerator(LeafSystem):
         if not all(_PoseIsFinite(X) for X in hands) or not _Finite(targets.R_WHead.matrix()):
             return Hold("holding: hand or head targets missing or not finite")
 
-        X_PW = X_WPelvis.inverse()
+        X_PW = self._SolvePelvis(context, s, X_WPelvis).inverse()
         X_PHands = [X_PW @ X for X in hands]
         R_PHead = X_PW.rotation() @ targets.R_WHead
         q_upper_opg = q_command[self._upper]

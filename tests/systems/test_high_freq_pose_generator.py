@@ -119,7 +119,7 @@ def _HandErrors(q_command, X_WPelvis, targets):
 def test_ports():
     dut = HighFreqPoseGenerator()
     names = [dut.get_input_port(i).get_name() for i in range(dut.num_input_ports())]
-    assert names == ["targets", "opg_solution", "q_fingers_commanded"]
+    assert names == ["targets", "opg_solution", "q_fingers_commanded", "state"]
     assert dut.GetInputPort("q_fingers_commanded").size() == 12
     assert [dut.get_output_port(i).get_name() for i in range(dut.num_output_ports())] == ["q_command", "status"]
     # A vector port of the whole-body command, as the WholeBodyController and FootStepCommander take it.
@@ -393,3 +393,25 @@ def test_a_new_opg_posture_with_the_same_time_stamp_is_still_blended_in():
     h.opg = _Opg(q_new)  # same (default) time stamp, new posture
     q = h.Tick(4)
     assert q[knee] == pytest.approx(q_new[knee])
+
+
+def test_arms_can_be_solved_from_the_measured_pelvis():
+    """With hands_in_measured_pelvis, the hands reach their world targets from where the
+    pelvis really is (here 4 cm behind the OPG's), not from the OPG's pelvis."""
+    from wbil.models.jaxon import MakeControllerPlant, RobotJoints
+    from wbil.systems.high_freq_pose_generator import HighFreqPoseGeneratorParams
+
+    h = _Harness(HighFreqPoseGeneratorParams(hands_in_measured_pelvis=True, measured_pelvis_time_constant=0.0))
+    h.opg = _Opg()
+    h.targets = _TargetsFrom(_Reset())
+    plant, model = MakeControllerPlant()
+    joints = RobotJoints(plant, model)
+    X_measured = RigidTransform(X_WPELVIS.rotation(), X_WPELVIS.translation() + [-0.04, 0.0, 0.0])
+    q = joints.SetJointPositions(joints.ResetPositions(X_measured), _Reset())
+    x = np.concatenate([plant.GetPositionsFromArray(model, q), np.zeros(joints.num_model_velocities)])
+    h.dut.GetInputPort("state").FixValue(h.context, x)
+    q_command = h.Tick(2)
+    position, _ = _HandErrors(q_command, X_measured, h.targets)
+    assert position.max() < 0.005, position  # reached from the measured pelvis
+    position_opg, _ = _HandErrors(q_command, X_WPELVIS, h.targets)
+    assert position_opg.min() > 0.03  # and so 4 cm off from the OPG's
