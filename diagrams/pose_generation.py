@@ -83,9 +83,10 @@ class PoseRecorder:
             name: plant.GetFrameByName(END_EFFECTOR_FRAMES[name], info.robot) for name in ("right_hand", "left_hand")
         }
         self.errors = {name: [] for name in self._hands}
-        self.opg_ms, self.hfpg_ms = [], []
+        # Each new solution's solve time, the last solution seen, by generator.
+        self.solve_ms = {"opg": [], "hfpg": []}
         self._last = {"opg": None, "hfpg": None}
-        self.opg_status, self.hfpg_status = None, None
+        self.status = {"opg": None, "hfpg": None}
 
     def Sample(self, root):
         plant_context = self._info.plant.GetMyContextFromRoot(root)
@@ -94,19 +95,13 @@ class PoseRecorder:
             for name, frame in self._hands.items():
                 p = frame.CalcPoseInWorld(plant_context).translation()
                 self.errors[name].append(float(np.linalg.norm(p - targets.X_W[name].translation())))
-        for key, system, port, store in (
-            ("opg", self._opg, "pose_solution", self.opg_ms),
-            ("hfpg", self._hfpg, "status", self.hfpg_ms),
-        ):
+        for key, system, port in (("opg", self._opg, "pose_solution"), ("hfpg", self._hfpg, "status")):
             solution = system.GetOutputPort(port).Eval(system.GetMyContextFromRoot(root))
-            if key == "opg":
-                self.opg_status = solution
-            else:
-                self.hfpg_status = solution
+            self.status[key] = solution
             stamp = (solution.time, solution.solve_ms)
             if solution.solve_ms > 0 and stamp != self._last[key]:
                 self._last[key] = stamp
-                store.append(solution.solve_ms)
+                self.solve_ms[key].append(solution.solve_ms)
 
     def Metrics(self) -> dict:
         def Rms(values):
@@ -115,14 +110,15 @@ class PoseRecorder:
         def Percentile(values, q):
             return float(np.percentile(values, q)) if values else None
 
+        opg, hfpg = self.status["opg"], self.status["hfpg"]
         return {
             "hand_error_rms_m": {name: Rms(values) for name, values in self.errors.items()},
             "hand_error_max_m": {name: (max(values) if values else None) for name, values in self.errors.items()},
-            "opg_solve_ms_p50": Percentile(self.opg_ms, 50),
-            "opg_solve_ms_p95": Percentile(self.opg_ms, 95),
-            "opg_failures": int(self.opg_status.failures) if self.opg_status else 0,
-            "opg_status": self.opg_status.status if self.opg_status else "",
-            "hfpg_solve_ms_p50": Percentile(self.hfpg_ms, 50),
-            "hfpg_solve_ms_p95": Percentile(self.hfpg_ms, 95),
-            "hfpg_failures": int(self.hfpg_status.failures) if self.hfpg_status else 0,
+            "opg_solve_ms_p50": Percentile(self.solve_ms["opg"], 50),
+            "opg_solve_ms_p95": Percentile(self.solve_ms["opg"], 95),
+            "opg_failures": int(opg.failures) if opg else 0,
+            "opg_status": opg.status if opg else "",
+            "hfpg_solve_ms_p50": Percentile(self.solve_ms["hfpg"], 50),
+            "hfpg_solve_ms_p95": Percentile(self.solve_ms["hfpg"], 95),
+            "hfpg_failures": int(hfpg.failures) if hfpg else 0,
         }

@@ -259,7 +259,11 @@ class HighFreqPoseGenerator(LeafSystem):
             [self._plant.GetJointByName(name, self._model).position_start() for name in UPPER_BODY_JOINT_NAMES]
         )
         self._fingers = np.array([JOINT_NAMES.index(name) for name in HAND_JOINT_NAMES])
-        self._finger_lower, self._finger_upper = self._FingerLimits()
+        # The private plant has its fingers welded: their limits come from the full robot,
+        # whose joint map also reads the pelvis from a measured robot state.
+        self._robot_joints = RobotJoints(*MakeControllerPlant())
+        self._finger_lower = self._robot_joints.lower[self._fingers]
+        self._finger_upper = self._robot_joints.upper[self._fingers]
         self._hand_frames = [self._plant.GetFrameByName(END_EFFECTOR_FRAMES[h], self._model) for h in _HANDS]
         self._head_frame = self._plant.GetBodyByName(HEAD_BODY, self._model).body_frame()
         self._target_frames = [self._plant.GetFrameByName(name) for name in TARGET_FRAMES]
@@ -315,14 +319,6 @@ class HighFreqPoseGenerator(LeafSystem):
     def upper_body_indices(self) -> np.ndarray:
         """Where UPPER_BODY_JOINT_NAMES sit in wbil's joint order."""
         return self._upper.copy()
-
-    def _FingerLimits(self):
-        # The private plant has its fingers welded; their limits come from the full robot
-        # (whose joint map also reads the pelvis from a measured robot state).
-        plant, model = MakeControllerPlant()
-        joints = RobotJoints(plant, model)
-        self._robot_joints = joints
-        return joints.lower[self._fingers], joints.upper[self._fingers]
 
     def _CalcStatus(self, context, output):
         output.set_value(context.get_abstract_state(self._state_index).get_value().status)
@@ -453,9 +449,7 @@ class HighFreqPoseGenerator(LeafSystem):
             return q1, X1
         if a <= 0.0:
             return q0, X0
-        quaternion = X0.rotation().ToQuaternion().slerp(a, X1.rotation().ToQuaternion())
-        X = RigidTransform(RotationMatrix(quaternion), (1 - a) * X0.translation() + a * X1.translation())
-        return (1 - a) * q0 + a * q1, X
+        return (1 - a) * q0 + a * q1, _Lerp(X0, X1, a)
 
     def _OpgIsUsable(self, opg) -> bool:
         return (

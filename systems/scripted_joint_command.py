@@ -69,7 +69,6 @@ class ScriptedJointCommand(LeafSystem):
         self._params = params or ScriptParams()
         self._q0 = np.asarray(q_initial, dtype=float).copy()
         self._index = {name: i for i, name in enumerate(JOINT_NAMES)}
-        self._leg_indices = [i for i, name in enumerate(JOINT_NAMES) if "LEG" in name]
         self.DeclareVectorOutputPort(name="q_command", size=len(JOINT_NAMES), calc=self._Calc)
 
     def Duration(self) -> float:

@@ -331,7 +331,9 @@ class WholeBodyController(LeafSystem):
         q_c[j.q_index] = q_initial
         q_c[j.floating_q] = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
         plant.SetPositions(self._command, q_c)
-        initial.com_commanded_offset = self._CommandedComOffset(self._command)
+        initial.com_commanded_offset = self._CommandedComOffset(
+            self._command, [f.CalcPoseInWorld(self._command) for f in self._feet]
+        )
         initial.com_command = initial.status.p_WCom[:2].copy()
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(initial))
         self._x_desired_index = self.DeclareDiscreteState(np.concatenate([q_initial, np.zeros(n)]))
@@ -699,16 +701,12 @@ class WholeBodyController(LeafSystem):
         offset = np.array([s.com_commanded_offset[0] + self._params.com_bias_x, s.com_commanded_offset[1], 0.0])
         return (self._feet_mid @ offset)[:2]
 
-    def _CommandedComOffset(self, command) -> np.ndarray:
-        """The commanded posture's COM (xy) in the frame midway between its feet (context
-        ``command`` holds the commanded joints with the pelvis at the origin)."""
+    def _CommandedComOffset(self, command, X_PFeet) -> np.ndarray:
+        """The commanded posture's COM (xy) in the frame midway between its feet ``X_PFeet``
+        (context ``command`` holds the commanded joints with the pelvis at the origin). The
+        frame keeps the feet's own tilt: the commanded pelvis need not be upright over them."""
         c_P = self._plant.CalcCenterOfMassPositionInWorld(command)
-        X_PFeet = [f.CalcPoseInWorld(command) for f in self._feet]
-        # The feet's own orientation (the commanded pelvis need not be upright over them).
-        centre = np.array([np.mean(SOLE_X), np.mean(SOLE_Y), 0.0])
-        X_PMid = _Interpolate(X_PFeet[0], X_PFeet[1], 0.5)
-        X_PMid = RigidTransform(X_PMid.rotation(), 0.5 * (X_PFeet[0] @ centre + X_PFeet[1] @ centre))
-        return (X_PMid.inverse() @ c_P)[:2]
+        return (_FeetMidFrame(X_PFeet[0], X_PFeet[1], level=False).inverse() @ c_P)[:2]
 
     def _NominalCom(self, s: _WbcState, now: float) -> np.ndarray:
         if s.phase == "double":
@@ -740,7 +738,7 @@ class WholeBodyController(LeafSystem):
         q_c[j.floating_q] = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
         plant.SetPositions(command, q_c)
         X_PFeet = [f.CalcPoseInWorld(command) for f in self._feet]
-        s.com_commanded_offset = self._CommandedComOffset(command)
+        s.com_commanded_offset = self._CommandedComOffset(command, X_PFeet)
         k_anchor = 0 if supports[0] else 1
         X_WAnchor = s.X_WFoot_held[k_anchor]
         targets = []
@@ -874,11 +872,13 @@ def _Interpolate(X0: RigidTransform, X1: RigidTransform, a: float) -> RigidTrans
     return RigidTransform(RotationMatrix(q0.slerp(a, q1)), (1 - a) * X0.translation() + a * X1.translation())
 
 
-def _FeetMidFrame(X_A: RigidTransform, X_B: RigidTransform) -> RigidTransform:
-    """A level frame at the midpoint of two feet's sole centres, with their average yaw."""
+def _FeetMidFrame(X_A: RigidTransform, X_B: RigidTransform, level: bool = True) -> RigidTransform:
+    """A frame at the midpoint of two feet's sole centres: level with their average yaw,
+    or (``level`` False) with their average orientation."""
     centre = np.array([np.mean(SOLE_X), np.mean(SOLE_Y), 0.0])
     p = 0.5 * ((X_A @ centre) + (X_B @ centre))
-    return RigidTransform(_AverageYaw([X_A, X_B]), p)
+    R = _AverageYaw([X_A, X_B]) if level else _Interpolate(X_A, X_B, 0.5).rotation()
+    return RigidTransform(R, p)
 
 
 def _AverageYaw(feet) -> RotationMatrix:
