@@ -83,7 +83,7 @@ def MakeSimDiagram(
             "operator", ScriptedOperator(OPERATOR_SCRIPTS[scenario.controller.operator_script]())
         )
         q0 = InitialJointPositions(info)
-        pose = AddPoseGeneration(builder, station, info, scenario, operator.get_output_port(), q0)
+        pose = AddPoseGeneration(builder, station, info, scenario, operator.GetOutputPort("operator_state"), q0)
         fsc, _ = AddBalanceController(
             builder, station, info, scenario, pose.high_freq_pose_generator.GetOutputPort("q_command")
         )

@@ -170,3 +170,46 @@ class TablisCommand:
     # Finger joint angles (rad), 12-vector in wbil's finger order (models/jaxon
     # HAND_JOINT_NAMES: right hand then left hand), from the triggers.
     q_fingers: np.ndarray = field(default_factory=lambda: np.zeros(12))
+    # Number of reset-pose requests so far (Lb-2 + Lb-3): the robot goes back to its
+    # initial posture, and control restarts from there.
+    reset_count: int = 0
+    # Recording (Rb-2 + Rb-3 toggles it): True from a record start to its stop.
+    # ``record_count`` counts the toggles (odd while recording).
+    recording: bool = False
+    record_count: int = 0
+    # Fingers held at their locked angles (right, left), for the box task.
+    finger_lock: tuple[bool, bool] = (False, False)
+    time: float = 0.0
+
+
+@dataclass
+class OperatorFeedback:
+    """Force feedback from the robot to the operator (the TablisSource's input).
+
+    ``wrenches`` maps each name of ``END_EFFECTORS`` to the 6-vector [torque; force]
+    (N m, N) that the environment applies to that robot end effector, expressed in the
+    cockpit frame C and already multiplied by ``gain`` (lowered in one-leg mode, as in
+    the paper). A real device renders -force against the operator's hand or foot.
+    """
+
+    wrenches: dict[str, np.ndarray] = field(default_factory=dict)
+    gain: float = 1.0
+    time: float = 0.0
+
+
+@dataclass
+class TablisSourceStatus:
+    """How an operator source is doing (the ``source_status`` port of a TablisSource)."""
+
+    # Operator samples accepted / rejected (malformed, non-finite, out of order).
+    received: int = 0
+    rejected: int = 0
+    # No usable input for longer than the source's stale timeout (the output is then
+    # marked invalid, and the TargetPoseGenerator holds its targets).
+    stale: bool = False
+    # Number of times the stream went stale.
+    stale_events: int = 0
+    # Context time (s) of the last accepted sample; -1 before the first.
+    last_receive_time: float = -1.0
+    # A human-readable line on the last problem ("" when none).
+    last_error: str = ""

@@ -16,10 +16,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import LeafSystem
-from wbil.systems.messages import END_EFFECTORS, OperatorState
+from wbil.systems.messages import END_EFFECTORS, OperatorState, TablisSourceStatus
+from wbil.systems.tablis_source import TablisSource
 
 # Plausible start poses of a seated TABLIS operator (cockpit frame, m).
 OPERATOR_START = {
@@ -65,14 +64,17 @@ def _MinimumJerk(s: float) -> float:
     return s * s * s * (10 - 15 * s + 6 * s * s)
 
 
-class ScriptedOperator(LeafSystem):
+class ScriptedOperator(TablisSource):
     """Streams an OperatorState that follows waypoints (valid from t = 0).
 
     .. pydrake_system::
 
         name: ScriptedOperator
+        input_ports:
+        - feedback (optional, unused)
         output_ports:
         - operator_state
+        - source_status
 
     Args:
         waypoints: OperatorWaypoint list, strictly increasing in time.
@@ -91,9 +93,6 @@ class ScriptedOperator(LeafSystem):
             [[w.displacement.get(name, [0.0, 0.0, 0.0]) for name in END_EFFECTORS] for w in waypoints], dtype=float
         )
         self._triggers = np.array([w.triggers for w in waypoints], dtype=float)
-        self.DeclareAbstractOutputPort(
-            "operator_state", alloc=lambda: AbstractValue.Make(OperatorState()), calc=self._CalcOperatorState
-        )
 
     def StateAt(self, t: float) -> OperatorState:
         k = int(np.searchsorted(self._times, t, side="right")) - 1
@@ -113,3 +112,6 @@ class ScriptedOperator(LeafSystem):
 
     def _CalcOperatorState(self, context, output):
         output.set_value(self.StateAt(context.get_time()))
+
+    def _CalcSourceStatus(self, context, output):
+        output.set_value(TablisSourceStatus(received=1, last_receive_time=context.get_time()))

@@ -8,7 +8,7 @@ def test_follows_waypoints_with_minimum_jerk_between():
     context = dut.CreateDefaultContext()
     for t, fraction in ((0.0, 0.0), (1.0, 0.5), (2.0, 1.0), (5.0, 1.0)):
         context.SetTime(t)
-        state = dut.get_output_port().Eval(context)
+        state = dut.GetOutputPort("operator_state").Eval(context)
         assert state.valid
         moved = state.X_C["right_hand"].translation() - OPERATOR_START["right_hand"].translation()
         np.testing.assert_allclose(moved, fraction * np.array([0.2, 0.0, -0.4]), atol=1e-12)
@@ -16,7 +16,7 @@ def test_follows_waypoints_with_minimum_jerk_between():
         assert state.triggers[1] == pytest.approx(fraction)
     # Minimum jerk: at rest at both ends (a quarter of the way the motion has done ~10 %).
     context.SetTime(0.5)
-    quarter = dut.get_output_port().Eval(context).X_C["right_hand"].translation()[2] - 1.0
+    quarter = dut.GetOutputPort("operator_state").Eval(context).X_C["right_hand"].translation()[2] - 1.0
     assert quarter == pytest.approx(-0.4 * 0.103515625)
 
 
