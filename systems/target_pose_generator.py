@@ -25,7 +25,10 @@ re-latching it from the robot: when a link is released from ``fixed``, when the
 commanded rotation changes, and when control resumes after a pause, the link's
 current target and the operator's current pose become its new start values. A
 restart request (``restart_count`` incremented) re-latches every link from the
-robot's measured pose, as the paper's Rb-1 does, and bumps ``epoch``.
+robot's measured pose, as the paper's Rb-1 does, and bumps ``epoch``. A
+reset request (``reset_count`` incremented, the paper's Lb-2 + Lb-3) moves the
+hand targets to the reset posture's over ``reset_duration`` (feet stay), then
+re-bases every link there.
 
 Head and root orientation targets (weighted lightly by the pose generators):
 
@@ -69,6 +72,9 @@ class TargetPoseGeneratorParams:
     foot_scale: float = 0.96
     # Precede the commanded rotation by the robot's heading (feet yaw) at the latch.
     align_with_robot_heading: bool = True
+    # A reset-pose request (Lb-2 + Lb-3) moves the targets to the reset posture's over
+    # this time (s), minimum-jerk, then control follows the operator from there.
+    reset_duration: float = 2.0
 
 
 @dataclass
@@ -88,6 +94,8 @@ class TargetPoseGeneratorStatus:
     # Latches (start + restarts) and re-bases (unfix, rotation change, resume).
     latches: int = 0
     rebases: int = 0
+    # Reset-pose requests carried out.
+    resets: int = 0
     time: float = 0.0
 
 
@@ -110,6 +118,11 @@ class _TpgState:
     R_WHead_start: RotationMatrix = field(default_factory=RotationMatrix)
     root_yaw_start: float = 0.0
     restart_count_seen: int = 0
+    reset_count_seen: int = 0
+    # A reset in progress: start time, the targets it starts from and goes to.
+    reset_start: float | None = None
+    reset_from: dict[str, RigidTransform] = field(default_factory=dict)
+    reset_to: dict[str, RigidTransform] = field(default_factory=dict)
     fixed: tuple[str, ...] = ()
     paused: bool = False
 
@@ -126,6 +139,12 @@ class _TpgState:
 def _MeanYaw(rotations) -> float:
     x = sum(R.matrix()[:, 0] for R in rotations)
     return math.atan2(x[1], x[0])
+
+
+def _FeetMidpoint(poses: dict[str, RigidTransform]) -> RigidTransform:
+    """The frame midway between the feet, level, with their mean yaw."""
+    p = 0.5 * (poses["right_foot"].translation() + poses["left_foot"].translation())
+    return RigidTransform(RotationMatrix.MakeZRotation(_MeanYaw([poses[f].rotation() for f in _FEET])), p)
 
 
 def _PoseIsFinite(X) -> bool:
@@ -281,6 +300,12 @@ class TargetPoseGenerator(LeafSystem):
             return
 
         restart = int(command.restart_count) != s.restart_count_seen
+        if status.latched and int(command.reset_count) != s.reset_count_seen:
+            s.reset_count_seen = int(command.reset_count)
+            self._StartReset(s, context.get_time())
+        if s.reset_start is not None:
+            self._StepReset(s, X_C, context.get_time())
+            return
         if not status.latched or restart:
             q = self._MeasuredPositions(context)
             if q is None:
@@ -314,6 +339,36 @@ class TargetPoseGenerator(LeafSystem):
         s.targets = copy.copy(s.targets)
         s.targets.fixed = fixed
         s.targets.time = context.get_time()
+
+    def _StartReset(self, s: _TpgState, t: float):
+        """Paper's Lb-2 + Lb-3: targets to the reset posture, placed at the feet's current targets."""
+        poses, _ = self._RobotPoses(self._plant.GetPositionsFromArray(self._model, self._q_reset))
+        X_WMid_reset = _FeetMidpoint(poses)
+        X_WMid_now = _FeetMidpoint(s.targets.X_W)
+        X_move = X_WMid_now @ X_WMid_reset.inverse()
+        s.reset_from = dict(s.targets.X_W)
+        s.reset_to = {name: X_move @ poses[name] for name in END_EFFECTORS}
+        for foot in _FEET:  # the feet stay where they are
+            s.reset_to[foot] = s.targets.X_W[foot]
+        s.reset_start = t
+        s.status.resets += 1
+
+    def _StepReset(self, s: _TpgState, X_C, t: float):
+        duration = max(self._params.reset_duration, 1e-6)
+        a = min(max((t - s.reset_start) / duration, 0.0), 1.0)
+        a = a * a * a * (10 - 15 * a + 6 * a * a)
+        X_W = {}
+        for name in END_EFFECTORS:
+            X0, X1 = s.reset_from[name], s.reset_to[name]
+            q = X0.rotation().ToQuaternion().slerp(a, X1.rotation().ToQuaternion())
+            X_W[name] = RigidTransform(RotationMatrix(q), (1 - a) * X0.translation() + a * X1.translation())
+        s.targets = copy.copy(s.targets)
+        s.targets.X_W, s.targets.time = X_W, t
+        s.status.mode = "resetting pose"
+        if a >= 1.0:
+            # Done: the operator's current pose now maps onto the reset posture.
+            s.anchors = {name: _Anchor(X_C[name], X_W[name]) for name in END_EFFECTORS}
+            s.reset_start = None
 
     def _Latch(self, s: _TpgState, X_C, q_model, rotation, fixed, paused):
         """Start values from the robot's measured pose and the operator's (paper: start of maneuvering)."""

@@ -315,3 +315,32 @@ def test_zero_order_hold_between_ticks():
     _AssertPose(h.Targets().X_W["right_hand"], poses["right_hand"])
     targets = h.Tick()
     assert targets.X_W["right_hand"].translation()[0] > poses["right_hand"].translation()[0] + 0.09
+
+
+def test_reset_moves_the_hand_targets_to_the_reset_pose_then_follows_from_there():
+    x_bent, _, _ = _RobotState(changes={"RARM_JOINT3": -1.2, "LARM_JOINT3": -1.2})
+    _, reset_poses, _ = _RobotState()
+    params = TargetPoseGeneratorParams(reset_duration=0.5)
+    h = _Harness(params, x_robot=x_bent)
+    start = h.Tick()
+    moved = start.X_W["right_hand"].translation() - reset_poses["right_hand"].translation()
+    assert np.linalg.norm(moved) > 0.05
+    h.command = TablisCommand(reset_count=1)
+    half = h.Tick(25)
+    assert h.Status().mode == "resetting pose"
+    p_half = half.X_W["right_hand"].translation()
+    assert 0.1 < np.linalg.norm(p_half - start.X_W["right_hand"].translation()) / np.linalg.norm(moved) < 0.9
+    done = h.Tick(30)
+    for name in END_EFFECTORS:
+        np.testing.assert_allclose(done.X_W[name].translation(), reset_poses[name].translation(), atol=1e-9)
+    assert h.Status().resets == 1
+    # Afterwards the operator's displacement moves the targets from the reset pose.
+    h.X_C["right_hand"] = RigidTransform(
+        h.X_C["right_hand"].rotation(), h.X_C["right_hand"].translation() + [0.1, 0, 0]
+    )
+    after = h.Tick()
+    np.testing.assert_allclose(
+        after.X_W["right_hand"].translation() - reset_poses["right_hand"].translation(),
+        [0.1 * params.hand_scale, 0, 0],
+        atol=1e-9,
+    )
