@@ -84,6 +84,8 @@ from wbil.systems.support_polygon import (
 
 G = 9.81
 SIDES = ("left", "right")
+# Thigh and shank length (m, jaxon_facts.md).
+LEG_LINK_LENGTH = 0.38
 # The ankle sensor sits 0.0175 m above the foot frame (jaxon_facts: -0.0825 vs -0.10).
 ANKLE_SENSOR_ABOVE_FOOT = 0.0175
 
@@ -93,6 +95,10 @@ class WholeBodyControllerParams:
     """Args of WholeBodyController."""
 
     period: float = 0.002
+    # Largest speed (m/s) of the leg IK's pelvis height target, and the knee bend (rad)
+    # that a held foot's leg keeps at least (the pelvis is lowered as needed).
+    pelvis_height_rate: float = 0.15
+    knee_min: float = 0.3
     # The whole-body model update (Jacobians, the legs' Gauss-Newton IK step, the contact
     # QP) runs every ``model_update_divider`` ticks (100 Hz by default); the ticks between
     # run the sensing, the stabilizer and the command safety at the full rate, moving the
@@ -183,6 +189,8 @@ class _WbcState:
     hands_W: list | None = None
     # The commanded posture's COM relative to its feet (xy, see _DoubleCenter).
     com_commanded_offset: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    # The rate-limited pelvis height target of the leg IK (m).
+    pelvis_z_target: float | None = None
 
     def __deepcopy__(self, memo):
         # Drake copies abstract state with deepcopy on every update. The controller
@@ -280,6 +288,10 @@ class WholeBodyController(LeafSystem):
         self._W = plant.world_frame()
         self._pelvis = plant.GetBodyByName(PELVIS_BODY, model)
         self._feet = [plant.GetFrameByName(END_EFFECTOR_FRAMES[f"{s}_foot"], model) for s in SIDES]
+        # Hip pitch and ankle pitch axes (on the thigh and the ankle link): the leg's reach.
+        leg = {"left": "LLEG", "right": "RLEG"}
+        self._hip_frames = [plant.GetJointByName(f"{leg[s]}_JOINT2", model).frame_on_child() for s in SIDES]
+        self._ankle_frames = [plant.GetJointByName(f"{leg[s]}_JOINT4", model).frame_on_child() for s in SIDES]
         self._hands = [plant.GetFrameByName(END_EFFECTOR_FRAMES[f"{s}_hand"], model) for s in SIDES]
         self._hand_bodies = [plant.GetBodyByName(HAND_BODIES[s], model) for s in SIDES]
         self._B = plant.MakeActuationMatrix()
@@ -757,6 +769,15 @@ class WholeBodyController(LeafSystem):
         height = max(X_PFeet[0].inverse().translation()[2], X_PFeet[1].inverse().translation()[2])
         support_z = np.mean([s.X_WFoot_held[k].translation()[2] for k in range(2) if supports[k]])
         pelvis_z = support_z + height
+        # But no higher than every held foot's leg reaches with its knee bent at least
+        # knee_min: the command lifts a foot before the Foot Step Commander switches, and
+        # a held foot's leg would otherwise straighten into the knee singularity. The
+        # target moves at most pelvis_height_rate, so the cap coming and going is smooth.
+        pelvis_z = min([pelvis_z] + [self._PelvisReach(ik, k, s.X_WFoot_held[k]) for k in range(2) if supports[k]])
+        if s.pelvis_z_target is not None:
+            step = p.pelvis_height_rate * p.period * max(1, p.model_update_divider)
+            pelvis_z = s.pelvis_z_target + float(np.clip(pelvis_z - s.pelvis_z_target, -step, step))
+        s.pelvis_z_target = pelvis_z
 
         J, e, w = self._IkTerms(ik, targets, supports, c_target, yaw_R, pelvis_z)
         H = J.T @ (w[:, None] * J) + p.ik_damping * np.eye(J.shape[1])
@@ -771,6 +792,20 @@ class WholeBodyController(LeafSystem):
         s.ik_q = q
         s.ik_q_leg = q[j.q_index[self._leg_joints]].copy()
         return s.ik_q_leg
+
+    def _PelvisReach(self, ik, k: int, X_WFoot: RigidTransform) -> float:
+        """The highest pelvis (origin z) from which leg ``k`` reaches its foot at ``X_WFoot``
+        with the knee bent at least ``knee_min``, the hip kept where the IK context ``ik``
+        has it relative to the pelvis (upright pelvis assumed)."""
+        hip = self._hip_frames[k].CalcPoseInWorld(ik).translation()
+        X_WF_now = self._feet[k].CalcPoseInWorld(ik)
+        p_FA = X_WF_now.inverse() @ self._ankle_frames[k].CalcPoseInWorld(ik).translation()
+        ankle = X_WFoot @ p_FA
+        reach = 2.0 * LEG_LINK_LENGTH * math.cos(0.5 * self._params.knee_min)
+        horizontal = float(np.linalg.norm(hip[:2] - ankle[:2]))
+        vertical = math.sqrt(max(reach**2 - horizontal**2, 0.0))
+        z_pelvis = self._pelvis.EvalPoseInWorld(ik).translation()[2]
+        return z_pelvis + (ankle[2] + vertical - hip[2])
 
     def _IkTerms(self, ik, targets, supports, c_target, R_WPelvis_target, pelvis_z):
         r"""The legs' IK tasks at the positions in context ``ik``: stacked Jacobian J
