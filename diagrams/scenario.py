@@ -125,6 +125,16 @@ class ControllerConfig:
 
 
 @dataclass
+class TeleopConfig:
+    """Teleoperation options (`wbil teleop`, diagrams/teleop.py)."""
+
+    # Finger locks engaged from the start (right, left): the box task's MSL-hand lock.
+    initial_finger_lock: list[bool] = field(default_factory=lambda: [False, False])
+    # Simulated seconds after the operator's script ends (scripted operators).
+    settle_s: float = 1.0
+
+
+@dataclass
 class PushConfig:
     """An optional impulse at the pelvis (world-frame force held for a duration)."""
 
@@ -145,6 +155,8 @@ class Scenario:
     seed: int = 0
     # Default simulated duration (s) of `wbil sim`.
     duration_s: float = 10.0
+    # The task of a teleoperation scenario: box_lift, trash_can or cloth ("" for none).
+    task: str = ""
     # Drake's MultibodyPlantConfig: time_step, discrete_contact_approximation, contact_model, ...
     plant: MultibodyPlantConfig = field(default_factory=_DefaultPlantConfig)
     # Ground friction coefficient.
@@ -155,6 +167,7 @@ class Scenario:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     visualization: VisualizationConfig = field(default_factory=VisualizationConfig)
     pushes: list[PushConfig] = field(default_factory=list)
+    teleop: TeleopConfig = field(default_factory=TeleopConfig)
 
 
 OBJECT_KINDS = ("box", "trash_can", "cloth")

@@ -16,8 +16,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from wbil.systems.messages import END_EFFECTORS, OperatorState, TablisSourceStatus
+from wbil.systems.messages import END_EFFECTORS, OPERATOR_BUTTONS, OperatorState, TablisSourceStatus
 from wbil.systems.tablis_source import TablisSource
 
 # Plausible start poses of a seated TABLIS operator (cockpit frame, m).
@@ -37,6 +38,30 @@ class OperatorWaypoint:
     t: float
     displacement: dict[str, list[float]] = field(default_factory=dict)
     triggers: tuple[float, float] = (0.0, 0.0)
+
+
+@dataclass
+class ForceLimit:
+    """From ``t0`` to ``t1`` the operator feels the force on ``name`` (the TablisSource's
+    ``feedback``) and does not push harder than ``newtons``: above it, they stop going
+    down and ease back ``backoff_rate`` (m/s of operator motion) until the force drops,
+    as a person pressing a pedal does. The script's vertical displacement of ``name`` is
+    then held no lower than that level until ``t1``."""
+
+    t0: float
+    t1: float
+    name: str
+    newtons: float
+    backoff_rate: float = 0.1
+
+
+@dataclass
+class ButtonPress:
+    """Buttons (names of OPERATOR_BUTTONS) held down together from ``t`` for ``duration`` s."""
+
+    t: float
+    buttons: tuple[str, ...]
+    duration: float = 0.2
 
 
 def ReachAndStepScript(scale: float = 0.96) -> list[OperatorWaypoint]:
@@ -71,16 +96,25 @@ class ScriptedOperator(TablisSource):
 
         name: ScriptedOperator
         input_ports:
-        - feedback (optional, unused)
+        - feedback (optional: force limits)
         output_ports:
         - operator_state
         - source_status
 
     Args:
         waypoints: OperatorWaypoint list, strictly increasing in time.
+        presses: ButtonPress list (buttons are released otherwise).
+        force_limits: ForceLimit list (needs ``feedback`` connected; without it they do nothing).
+        period: update period (s) of the force limits.
     """
 
-    def __init__(self, waypoints: list[OperatorWaypoint]):
+    def __init__(
+        self,
+        waypoints: list[OperatorWaypoint],
+        presses: list[ButtonPress] | None = None,
+        force_limits: list[ForceLimit] | None = None,
+        period: float = 0.01,
+    ):
         super().__init__()
         if not waypoints or any(b.t <= a.t for a, b in zip(waypoints, waypoints[1:], strict=False)):
             raise ValueError("ScriptedOperator: waypoints must be a non-empty list with increasing times")
@@ -88,13 +122,27 @@ class ScriptedOperator(TablisSource):
             unknown = set(waypoint.displacement) - set(END_EFFECTORS)
             if unknown:
                 raise ValueError(f"ScriptedOperator: unknown end effectors {sorted(unknown)}")
+        self._presses = list(presses or [])
+        for press in self._presses:
+            unknown = set(press.buttons) - set(OPERATOR_BUTTONS)
+            if unknown:
+                raise ValueError(f"ScriptedOperator: unknown buttons {sorted(unknown)}")
         self._times = np.array([w.t for w in waypoints])
         self._offsets = np.array(
             [[w.displacement.get(name, [0.0, 0.0, 0.0]) for name in END_EFFECTORS] for w in waypoints], dtype=float
         )
         self._triggers = np.array([w.triggers for w in waypoints], dtype=float)
+        self._force_limits = list(force_limits or [])
+        for limit in self._force_limits:
+            if limit.name not in END_EFFECTORS:
+                raise ValueError(f"ScriptedOperator: unknown end effector '{limit.name}' in a force limit")
+        self._period = period
+        # The lowest vertical displacement the force limits allow, by end effector (None: free).
+        self._floor_index = self.DeclareAbstractState(AbstractValue.Make({}))
+        if self._force_limits:
+            self.DeclarePeriodicUnrestrictedUpdateEvent(period_sec=period, offset_sec=0.0, update=self._UpdateFloors)
 
-    def StateAt(self, t: float) -> OperatorState:
+    def _Offsets(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         k = int(np.searchsorted(self._times, t, side="right")) - 1
         if k < 0:
             offsets, triggers = self._offsets[0], self._triggers[0]
@@ -104,14 +152,53 @@ class ScriptedOperator(TablisSource):
             a = _MinimumJerk((t - self._times[k]) / (self._times[k + 1] - self._times[k]))
             offsets = (1 - a) * self._offsets[k] + a * self._offsets[k + 1]
             triggers = (1 - a) * self._triggers[k] + a * self._triggers[k + 1]
+        return offsets, triggers
+
+    def StateAt(self, t: float, floors: dict | None = None) -> OperatorState:
+        """The operator at ``t`` (the script, with vertical floors from the force limits)."""
+        offsets, triggers = self._Offsets(t)
+        if floors:
+            offsets = offsets.copy()
+            for name, z in floors.items():
+                i = END_EFFECTORS.index(name)
+                offsets[i, 2] = max(offsets[i, 2], z)
         X_C = {
             name: RigidTransform(OPERATOR_START[name].rotation(), OPERATOR_START[name].translation() + offsets[i])
             for i, name in enumerate(END_EFFECTORS)
         }
-        return OperatorState(X_C=X_C, triggers=(float(triggers[0]), float(triggers[1])), time=t, valid=True)
+        down = {b for press in self._presses if press.t <= t < press.t + press.duration for b in press.buttons}
+        buttons = tuple(name in down for name in OPERATOR_BUTTONS)
+        return OperatorState(
+            X_C=X_C, triggers=(float(triggers[0]), float(triggers[1])), buttons=buttons, time=t, valid=True
+        )
+
+    @property
+    def end_time(self) -> float:
+        """Time of the last waypoint or button release (s)."""
+        ends = [float(self._times[-1])] + [press.t + press.duration for press in self._presses]
+        return max(ends)
 
     def _CalcOperatorState(self, context, output):
-        output.set_value(self.StateAt(context.get_time()))
+        output.set_value(self.StateAt(context.get_time(), context.get_abstract_state(self._floor_index).get_value()))
+
+    def _UpdateFloors(self, context, state):
+        t = context.get_time()
+        floors = dict(context.get_abstract_state(self._floor_index).get_value())
+        feedback = self.EvalFeedback(context)
+        for limit in self._force_limits:
+            if not limit.t0 <= t <= limit.t1:
+                floors.pop(limit.name, None)
+                continue
+            if feedback is None or limit.name not in feedback.wrenches or feedback.gain <= 0:
+                continue
+            force = float(np.linalg.norm(feedback.wrenches[limit.name][3:])) / feedback.gain
+            if not np.isfinite(force) or force <= limit.newtons:
+                continue
+            i = END_EFFECTORS.index(limit.name)
+            scripted = self._Offsets(t)[0][i, 2]
+            current = max(scripted, floors.get(limit.name, -np.inf))
+            floors[limit.name] = current + limit.backoff_rate * self._period
+        state.get_mutable_abstract_state(self._floor_index).set_value(floors)
 
     def _CalcSourceStatus(self, context, output):
         output.set_value(TablisSourceStatus(received=1, last_receive_time=context.get_time()))

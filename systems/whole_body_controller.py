@@ -67,6 +67,7 @@ from pydrake.solvers import MathematicalProgram, OsqpSolver, SolverOptions
 from pydrake.systems.framework import LeafSystem
 from wbil.models.jaxon import (
     END_EFFECTOR_FRAMES,
+    FOOT_BODIES,
     HAND_BODIES,
     PELVIS_BODY,
     MakeControllerPlant,
@@ -306,6 +307,8 @@ class WholeBodyController(LeafSystem):
                 and any(k in plant.get_body(b).name() for k in ("INDEX", "MIDDLE", "THUMB", "LOCK"))
             ]
             self._hand_mass.append(sum(b.default_mass() for b in below))
+        # The sole below each ankle sensor (its weight is in the swing foot's reading).
+        self._sole_mass = plant.GetBodyByName(FOOT_BODIES["left"], model).default_mass()
         nq, nv = plant.num_positions(), plant.num_velocities()
         j = self._joints
         n = j.num_joints
@@ -517,9 +520,22 @@ class WholeBodyController(LeafSystem):
         ankle = [np.asarray(port.Eval(context)) for port in self._ankle_ports]
         fz = [float((X.rotation().matrix() @ w[:3])[2]) for X, w in zip(feet_meas, ankle, strict=True)]
         loaded = [f > p.touchdown_force for f in fz]
+        # On one leg the swing foot's reading is not support: a foot pressing a pedal
+        # pushes the robot, an external load handled like the hands' (below).
+        on_one_leg = s.phase in SIDES
         if full:
-            s.zmp, _ = ZmpFromFootWrenches(feet_meas, ankle, [ANKLE_SENSOR_ABOVE_FOOT] * 2)
+            support = [k for k in range(2) if not on_one_leg or SIDES[k] == s.stance]
+            s.zmp, _ = ZmpFromFootWrenches(
+                [feet_meas[k] for k in support], [ankle[k] for k in support], [ANKLE_SENSOR_ABOVE_FOOT] * len(support)
+            )
         zmp = s.zmp
+        swing_load = None
+        if on_one_leg:
+            k_swing = 1 - SIDES.index(s.stance)
+            f_swing = feet_meas[k_swing].rotation().matrix() @ ankle[k_swing][:3]
+            f_swing = f_swing + np.array([0.0, 0.0, self._sole_mass * G])
+            if _Finite(f_swing) and f_swing @ f_swing > p.hand_force_deadband**2:
+                swing_load = (feet_meas[k_swing].translation(), f_swing)
 
         # --- Hand forces from the wrist sensors (item 1), low-passed (model updates).
         if full:
@@ -565,6 +581,8 @@ class WholeBodyController(LeafSystem):
         for k in range(2):
             if loads[k] is not _NO_LOAD:
                 moment += np.cross(hands_W[k].translation() - p0, loads[k])
+        if swing_load is not None:
+            moment += np.cross(swing_load[0] - p0, swing_load[1])
         mg = self._mass * G
         c_load = _Clip(np.array([-moment[1] / mg, moment[0] / mg]), -p.load_offset_limit, p.load_offset_limit)
         omega = math.sqrt(G / max(p_com[2] - p0[2], 0.3))

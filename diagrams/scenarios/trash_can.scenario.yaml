@@ -11,3 +11,4 @@ objects:
     xyz: [0.55, 0.1, 0.0]
     xyz_range: [0.03, 0.02, 0.0]
     yaw_range_deg: 5.0
+task: trash_can

@@ -1,0 +1,258 @@
+"""The teaching diagram: an operator teleoperates the robot through the paper's pipeline.
+
+    TablisSource (100 Hz) -> TablisInterface (100 Hz) -> TargetPoseGenerator (100 Hz)
+      -> OptPoseGenerator (10 Hz) -> HighFreqPoseGenerator (30 Hz)
+      -> FootStepCommander (30 Hz) / WholeBodyController (500 Hz) -> station (1 ms)
+    station sensors -> TablisInterface.feedback -> TablisSource.feedback (bilateral)
+    FootStepCommander.contact_mode -> OptPoseGenerator, TablisInterface (feedback gain)
+
+``MakeTeleopDiagram`` builds it from a scenario; the operator source is chosen by
+name: ``scripted`` (the task's demonstrator, systems/task_demonstrators.py), or a
+TablisSource given by the caller (Meshcat, LCM, replay).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from pydrake.geometry import Meshcat
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from wbil.diagrams.pose_generation import AddPoseGeneration, PoseGenerationSystems
+from wbil.diagrams.scenario import Scenario
+from wbil.diagrams.simulate import AddBalanceController
+from wbil.diagrams.station import InitialJointPositions, MakeStation, StationInfo
+from wbil.models.jaxon import END_EFFECTOR_FRAMES
+from wbil.systems.messages import END_EFFECTORS
+from wbil.systems.tablis_interface import TablisInterface, TablisInterfaceParams
+from wbil.systems.tablis_source import TablisSource
+from wbil.systems.task_demonstrators import MakeDemonstrator, TaskLayout
+
+SENSORS = ("right_wrist", "left_wrist", "right_ankle", "left_ankle")
+
+
+@dataclass
+class TeleopInfo:
+    """What a caller of MakeTeleopDiagram needs besides the Diagram."""
+
+    station: StationInfo
+    task: str
+    seed: int
+    operator: str
+    # The demonstrator's style (scripted operators) for the episode metadata.
+    style: dict = field(default_factory=dict)
+    # When the scripted operator's script ends (s); None for open-ended sources.
+    script_end_s: float | None = None
+    pose: PoseGenerationSystems | None = None
+
+
+def TaskLayoutOf(info: StationInfo) -> TaskLayout:
+    """The robot's start end-effector poses and the task objects' key frames (world), from the
+    plant's default context (the scenario's randomized layout)."""
+    plant = info.plant
+    context = plant.CreateDefaultContext()
+    X_WE = {
+        name: plant.GetFrameByName(END_EFFECTOR_FRAMES[name], info.robot).CalcPoseInWorld(context)
+        for name in END_EFFECTORS
+    }
+    objects = {}
+    for placement in info.objects:
+        objects[placement.kind] = placement.X_WObject
+        if placement.kind == "trash_can":
+            instance = placement.handles.model_instance
+            for frame in ("pedal_press_point", "opening"):
+                objects[frame] = plant.GetFrameByName(frame, instance).CalcPoseInWorld(context)
+    return TaskLayout(X_WEndEffector=X_WE, objects=objects)
+
+
+def MakeTeleopDiagram(
+    scenario: Scenario,
+    meshcat: Meshcat | None = None,
+    operator: str | TablisSource = "scripted",
+    seed: int | None = None,
+) -> tuple[Diagram, TeleopInfo]:
+    """The teleoperation diagram of ``scenario`` (named "teleop"); see the module doc.
+
+    Args:
+        scenario: a task scenario (``task`` names the task).
+        meshcat: draw the run there.
+        operator: "scripted", or a TablisSource to use as the operator.
+        seed: the layout's and the demonstrator's seed (default: the scenario's).
+    """
+    seed = scenario.seed if seed is None else int(seed)
+    task = scenario.task
+    builder = DiagramBuilder()
+    station, info = MakeStation(scenario, meshcat=meshcat, seed=seed)
+    builder.AddNamedSystem("station", station)
+    style, end = {}, None
+    if isinstance(operator, TablisSource):
+        source, operator_name = operator, type(operator).__name__
+    elif operator == "scripted":
+        source, style = MakeDemonstrator(task, TaskLayoutOf(info), seed)
+        end, operator_name = source.end_time, "scripted"
+    else:
+        raise ValueError(f"unknown operator '{operator}': 'scripted' or a TablisSource")
+    builder.AddNamedSystem("operator", source)
+
+    config = scenario.controller
+    interface = builder.AddNamedSystem(
+        "tablis_interface",
+        TablisInterface(
+            TablisInterfaceParams(
+                period=1.0 / config.target_rate_hz, initial_finger_lock=tuple(scenario.teleop.initial_finger_lock)
+            )
+        ),
+    )
+    builder.Connect(source.GetOutputPort("operator_state"), interface.GetInputPort("operator_state"))
+    builder.Connect(station.GetOutputPort("state"), interface.GetInputPort("state"))
+    for sensor in SENSORS:
+        name = f"{sensor}_wrench_measured"
+        builder.Connect(station.GetOutputPort(name), interface.GetInputPort(name))
+    builder.Connect(interface.GetOutputPort("feedback"), source.GetInputPort("feedback"))
+
+    q0 = InitialJointPositions(info)
+    pose = AddPoseGeneration(builder, station, info, scenario, source.GetOutputPort("operator_state"), q0)
+    builder.Connect(
+        interface.GetOutputPort("tablis_command"), pose.target_pose_generator.GetInputPort("tablis_command")
+    )
+    builder.Connect(
+        interface.GetOutputPort("q_fingers_commanded"),
+        pose.high_freq_pose_generator.GetInputPort("q_fingers_commanded"),
+    )
+    builder.Connect(interface.GetOutputPort("q_fingers_commanded"), pose.opt_pose_generator.GetInputPort("q_fingers"))
+    fsc, _ = AddBalanceController(
+        builder, station, info, scenario, pose.high_freq_pose_generator.GetOutputPort("q_command")
+    )
+    builder.Connect(fsc.GetOutputPort("contact_mode"), pose.opt_pose_generator.GetInputPort("contact_mode"))
+    builder.Connect(fsc.GetOutputPort("contact_mode"), interface.GetInputPort("contact_mode"))
+    diagram = builder.Build()
+    diagram.set_name("teleop")
+    return diagram, TeleopInfo(
+        station=info, task=task, seed=seed, operator=operator_name, style=style, script_end_s=end, pose=pose
+    )
+
+
+def RunTeleop(
+    scenario: Scenario,
+    operator: str | TablisSource = "scripted",
+    seed: int | None = None,
+    duration: float | None = None,
+    meshcat: Meshcat | None = None,
+    html_path: str | None = None,
+    realtime: bool = False,
+    progress: bool = False,
+    on_built=None,
+) -> dict:
+    """Runs a teleoperation of ``scenario.task`` and returns its results (JSON-ready):
+    task, seed, success, fell, duration_s, real_time_factor, the task's metrics and
+    per-component timing. A scripted operator runs to the end of its script plus
+    ``teleop.settle_s``; other sources for ``duration`` (default: the scenario's).
+
+    ``on_built(diagram, teleop_info, simulator)`` is called before the run (to attach
+    recorders); ``realtime`` paces the simulation at wall-clock rate (interactive and
+    network operators)."""
+    import sys
+    import time
+
+    from pydrake.systems.analysis import Simulator
+    from wbil.diagrams.pose_generation import PoseRecorder
+    from wbil.diagrams.simulate import MONITOR_PERIOD, FallMonitor
+    from wbil.diagrams.tasks import MakeTaskMonitor, Percentiles
+
+    diagram, teleop = MakeTeleopDiagram(scenario, meshcat=meshcat, operator=operator, seed=seed)
+    info = teleop.station
+    if duration is None:
+        duration = teleop.script_end_s + scenario.teleop.settle_s if teleop.script_end_s else scenario.duration_s
+    simulator = Simulator(diagram)
+    root = simulator.get_mutable_context()
+    if realtime:
+        simulator.set_target_realtime_rate(1.0)
+    station = diagram.GetSubsystemByName("station")
+    station_context = station.GetMyContextFromRoot(root)
+    plant_context = info.plant.GetMyContextFromRoot(root)
+    query_port = station.GetOutputPort("query_object")
+    falls = FallMonitor(info, query_port.Eval(station_context).inspector())
+    task = MakeTaskMonitor(teleop.task, diagram, info)
+    poses = PoseRecorder(diagram, info)
+    wbc = diagram.GetSubsystemByName("whole_body_controller")
+    interface = diagram.GetSubsystemByName("tablis_interface")
+    if on_built is not None:
+        on_built(diagram, teleop, simulator)
+    simulator.Initialize()
+    if meshcat is not None and html_path:
+        meshcat.StartRecording(set_visualizations_while_recording=True)
+    wbc_ms, hand_feedback_z = [], []
+    fell, fall_time, fall_reason = False, None, ""
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(
+            total=round(duration, 2), unit="sim s", file=sys.stderr, bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s"
+        )
+    wall_start = time.perf_counter()
+    t = 0.0
+    while t < duration - 1e-9:
+        t = min(duration, t + MONITOR_PERIOD)
+        simulator.AdvanceTo(t)
+        task.Sample(root, MONITOR_PERIOD)
+        poses.Sample(root)
+        status = wbc.GetOutputPort("status").Eval(wbc.GetMyContextFromRoot(root))
+        wbc_ms.append(status.step_ms)
+        feedback = interface.GetOutputPort("feedback").Eval(interface.GetMyContextFromRoot(root))
+        hand_feedback_z.append(
+            sum(float(feedback.wrenches[h][5]) for h in ("right_hand", "left_hand") if h in feedback.wrenches)
+        )
+        if not fell:
+            height = info.plant.EvalBodyPoseInWorld(plant_context, info.joints.pelvis).translation()[2]
+            query = query_port.Eval(station_context)
+            if falls.Fell(height, query):
+                fell, fall_time = True, t
+                names = falls.GroundContacts(query)
+                fall_reason = f"{', '.join(names)} on the ground" if names else "pelvis too low"
+        if bar is not None:
+            bar.n = round(t, 2)
+            bar.refresh()
+    wall = time.perf_counter() - wall_start
+    if bar is not None:
+        bar.close()
+    if meshcat is not None and html_path:
+        meshcat.StopRecording()
+        meshcat.PublishRecording()
+        with open(html_path, "w") as f:
+            f.write(meshcat.StaticHtml())
+    metrics = task.Metrics(root)
+    pose_metrics = poses.Metrics()
+    wbc_p50, wbc_p95 = Percentiles(wbc_ms)
+    return {
+        "task": teleop.task,
+        "scenario": scenario.name,
+        "seed": teleop.seed,
+        "operator": teleop.operator,
+        "style": teleop.style,
+        "success": bool(metrics.pop("success") and not fell),
+        "fell": fell,
+        "fall_time_s": fall_time,
+        "fall_reason": fall_reason,
+        "duration_s": duration,
+        "wall_time_s": wall,
+        "real_time_factor": duration / wall if wall > 0 else float("inf"),
+        "camera_rate_hz": scenario.camera.rate_hz if scenario.camera.enabled else 0.0,
+        "metrics": metrics,
+        "hand_feedback_z_N": {
+            "start": hand_feedback_z[0] if hand_feedback_z else None,
+            "trace_every_s": MONITOR_PERIOD,
+        },
+        "hand_feedback_z_trace_N": [round(v, 2) for v in hand_feedback_z],
+        "timing_ms": {
+            "opg_p50": pose_metrics["opg_solve_ms_p50"],
+            "opg_p95": pose_metrics["opg_solve_ms_p95"],
+            "hfpg_p50": pose_metrics["hfpg_solve_ms_p50"],
+            "hfpg_p95": pose_metrics["hfpg_solve_ms_p95"],
+            "wbc_p50": wbc_p50,
+            "wbc_p95": wbc_p95,
+        },
+        "opg_failures": pose_metrics["opg_failures"],
+        "hfpg_failures": pose_metrics["hfpg_failures"],
+        "hand_error_rms_m": pose_metrics["hand_error_rms_m"],
+        "objects": [{"kind": o.kind, "xyz": [float(x) for x in o.X_WObject.translation()]} for o in info.objects],
+    }

@@ -1,0 +1,163 @@
+"""Scripted demonstrators: model operators who see the scene and teleoperate a task.
+
+A demonstrator plays the part of the person in the TABLIS cockpit. It looks at
+the scene the way an operator looks through the robot's eyes and at the room
+(here: it reads the task objects' poses and the robot's start pose from the
+scenario), plans the robot's end-effector motion, and produces the operator
+motion that yields it (robot displacement / the TargetPoseGenerator's scale),
+with the buttons and triggers a person would use: Rb-2 + Rb-3 to start and stop
+recording, the triggers to close the hands, Rb-4 / Lb-4 to lock the fingers.
+
+Its style varies with the seed within human-like ranges, so that demonstrations
+differ as the paper's parametric bias expects: overall speed, the pauses between
+phases, the path (via-point offsets and lift height) and how deep it presses.
+Each demonstrator returns a ScriptedOperator with its style recorded.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+from pydrake.math import RigidTransform
+from wbil.systems.scripted_operator import ButtonPress, ForceLimit, OperatorWaypoint, ScriptedOperator
+
+RECORD = ("Rb-2", "Rb-3")
+# The most a demonstrator pushes the pedal with (N).
+PEDAL_FORCE = 100.0
+
+
+@dataclass
+class TaskLayout:
+    """What the operator sees: the robot's start end-effector poses and the task objects' poses (world)."""
+
+    X_WEndEffector: dict[str, RigidTransform]
+    objects: dict[str, RigidTransform] = field(default_factory=dict)
+    # TargetPoseGenerator scales (operator -> robot).
+    hand_scale: float = 0.96
+    foot_scale: float = 0.96
+
+
+@dataclass
+class DemonstratorStyle:
+    """How this operator moves (drawn per seed)."""
+
+    # Time scale of every motion (> 1: slower).
+    slowness: float = 1.0
+    # Extra pause (s) between phases.
+    pause: float = 0.3
+    # Lateral via-point offset (m) of the swing path, and extra lift (m).
+    path_offset: float = 0.0
+    lift_extra: float = 0.0
+    # Extra depth (m) of a press or a grasp.
+    depth_extra: float = 0.0
+
+    @staticmethod
+    def Sample(rng: np.random.Generator) -> DemonstratorStyle:
+        return DemonstratorStyle(
+            slowness=float(rng.uniform(0.85, 1.25)),
+            pause=float(rng.uniform(0.2, 0.7)),
+            path_offset=float(rng.uniform(-0.02, 0.02)),
+            lift_extra=float(rng.uniform(0.0, 0.02)),
+            depth_extra=float(rng.uniform(0.0, 0.01)),
+        )
+
+
+class _Plan:
+    """Builds waypoints of robot end-effector displacements, converted to operator ones."""
+
+    def __init__(self, layout: TaskLayout, style: DemonstratorStyle):
+        self.layout, self.style = layout, style
+        self.t = 0.0
+        self.current: dict[str, np.ndarray] = {}
+        self.triggers = (0.0, 0.0)
+        self.waypoints = [OperatorWaypoint(0.0)]
+        self.presses: list[ButtonPress] = []
+        self.force_limits: list[ForceLimit] = []
+
+    def _Operator(self) -> dict[str, list[float]]:
+        out = {}
+        for name, d in self.current.items():
+            scale = self.layout.hand_scale if name.endswith("hand") else self.layout.foot_scale
+            out[name] = list(np.asarray(d) / scale)
+        return out
+
+    def Wait(self, seconds: float):
+        self.t += seconds
+        self.waypoints.append(OperatorWaypoint(self.t, self._Operator(), self.triggers))
+
+    def Pause(self):
+        self.Wait(self.style.pause)
+
+    def Move(self, seconds: float, triggers: tuple[float, float] | None = None, **targets):
+        """Moves the named end effectors to robot displacements (m, world) in ``seconds`` x slowness."""
+        for name, d in targets.items():
+            self.current[name] = np.asarray(d, dtype=float)
+        if triggers is not None:
+            self.triggers = triggers
+        self.Wait(seconds * self.style.slowness)
+
+    def Press(self, *buttons: str):
+        self.presses.append(ButtonPress(self.t, tuple(buttons)))
+        self.Wait(0.3)
+
+    def Operator(self) -> ScriptedOperator:
+        return ScriptedOperator(self.waypoints, self.presses, self.force_limits)
+
+
+def TrashCanDemonstration(layout: TaskLayout, style: DemonstratorStyle) -> ScriptedOperator:
+    """Lift the foot nearest the pedal (one-leg mode), step over the pedal, press it until
+    the lid opens, hold, release, bring the foot back and put it down (two-leg mode)."""
+    X_WPedal = layout.objects["pedal_press_point"]
+    p_pedal = X_WPedal.translation()
+    feet = {name: layout.X_WEndEffector[name].translation() for name in ("left_foot", "right_foot")}
+    foot = min(feet, key=lambda name: abs(feet[name][1] - p_pedal[1]))
+    p0 = feet[foot]
+    # Press with the sole's front edge on the pedal plate's outer half (the tip side, the
+    # long lever about the hinge): a flat sole over the whole plate would push next to the
+    # hinge, and its toe would land on the pedal housing.
+    forward = X_WPedal.rotation().matrix()[:, 0]  # the pedal's +x points at the can, away from the robot
+    over = p_pedal - 0.14 * forward
+    dx, dy = over[0] - p0[0], over[1] - p0[1]
+    lift = 0.09 + style.lift_extra
+    clear = p_pedal[2] + 0.05 + style.lift_extra - p0[2]
+    touch = p_pedal[2] + 0.01 - p0[2]
+    press = p_pedal[2] - 0.05 - style.depth_extra - p0[2]
+    plan = _Plan(layout, style)
+    plan.Wait(0.5)
+    plan.Press(*RECORD)
+    plan.Wait(0.5)
+    plan.Move(1.5, **{foot: [0.0, 0.0, lift]})
+    plan.Pause()
+    plan.Move(1.5, **{foot: [0.6 * dx, 0.6 * dy + style.path_offset, clear]})
+    plan.Move(1.0, **{foot: [dx, dy, clear]})
+    plan.Pause()
+    # Down to the pedal, then press slowly; the operator feels the pedal through the force
+    # feedback and pushes no harder than PEDAL_FORCE (the pedal needs 40-70 N; much more
+    # on one leg would tip the robot over its stance foot's edge).
+    plan.Move(0.8, **{foot: [dx, dy, touch]})
+    t_press = plan.t
+    plan.Move(1.5, **{foot: [dx, dy, press]})
+    plan.Wait(1.5)
+    plan.Move(1.0, **{foot: [dx, dy, clear]})
+    plan.force_limits.append(ForceLimit(t_press, plan.t, foot, PEDAL_FORCE))
+    plan.Pause()
+    plan.Move(1.5, **{foot: [0.3 * dx, 0.3 * dy, lift]})
+    plan.Move(1.0, **{foot: [0.0, 0.0, lift]})
+    plan.Move(1.5, **{foot: [0.0, 0.0, 0.0]})
+    plan.Wait(1.5)
+    plan.Press(*RECORD)
+    plan.Wait(0.5)
+    return plan.Operator()
+
+
+DEMONSTRATIONS = {"trash_can": TrashCanDemonstration}
+
+
+def MakeDemonstrator(task: str, layout: TaskLayout, seed: int) -> tuple[ScriptedOperator, dict]:
+    """The scripted operator of ``task`` for this layout, in the style drawn from ``seed``;
+    returns it with its style (a dict, for the episode metadata)."""
+    if task not in DEMONSTRATIONS:
+        raise ValueError(f"no scripted demonstrator for task '{task}' (have: {sorted(DEMONSTRATIONS)})")
+    style = DemonstratorStyle.Sample(np.random.default_rng([seed, 7]))
+    return DEMONSTRATIONS[task](layout, style), asdict(style)

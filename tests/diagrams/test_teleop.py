@@ -1,0 +1,52 @@
+"""The teleoperation diagram end to end: scripted operators doing the paper's tasks."""
+
+import pytest
+from wbil.diagrams.scenario import LoadScenario
+from wbil.diagrams.teleop import MakeTeleopDiagram, RunTeleop
+from wbil.systems.foot_step_commander import FootStepCommanderParams
+
+
+def _Scenario(name):
+    scenario = LoadScenario(name)
+    scenario.camera.enabled = False
+    return scenario
+
+
+def test_teleop_diagram_wires_the_papers_pipeline():
+    diagram, info = MakeTeleopDiagram(_Scenario("trash_can"), seed=3)
+    names = {system.get_name() for system in diagram.GetSystems()}
+    for name in (
+        "station",
+        "operator",
+        "tablis_interface",
+        "target_pose_generator",
+        "opt_pose_generator",
+        "high_freq_pose_generator",
+        "foot_step_commander",
+        "whole_body_controller",
+    ):
+        assert name in names
+    assert info.task == "trash_can" and info.seed == 3 and info.script_end_s > 10
+    # The feedback loop is closed: the operator's feedback input is connected.
+    operator = diagram.GetSubsystemByName("operator")
+    context = diagram.CreateDefaultContext()
+    assert operator.GetInputPort("feedback").HasValue(operator.GetMyContextFromRoot(context))
+
+
+@pytest.mark.slow
+def test_scripted_trash_can_opens_the_lid_on_one_leg_and_comes_back():
+    result = RunTeleop(_Scenario("trash_can"), seed=0)
+    assert not result["fell"]
+    assert result["success"], result["metrics"]
+    metrics = result["metrics"]
+    assert metrics["lid_max_deg"] > 45.0
+    # The paper's mode switch: one-leg at the 6 cm commanded height difference, and back to
+    # two legs only with the feet level and their x positions close.
+    assert [mode for _, mode in metrics["mode_sequence"]] == ["double", "right", "double"]
+    params = FootStepCommanderParams()
+    to_one, to_two = metrics["mode_switch_geometry"]
+    assert abs(to_one["at"]["dz"]) > params.lift_threshold
+    assert abs(to_one["before"]["dz"]) < params.lift_threshold + 0.01
+    assert abs(to_two["at"]["dz"]) < params.level_threshold
+    assert abs(to_two["at"]["dx"]) < params.x_threshold
+    assert result["opg_failures"] == 0
