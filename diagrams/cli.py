@@ -84,6 +84,137 @@ def sim(
     _PrintResult(result, as_json)
 
 
+TASKS = ("box_lift", "trash_can", "cloth")
+
+
+def MakeOperatorSource(spec: str, meshcat=None, lcm_url: str | None = None):
+    """ "scripted" (returned as is), or a TablisSource for "meshcat", "lcm" or "replay:PATH"."""
+    if spec == "scripted":
+        return spec
+    if spec == "meshcat":
+        from wbil.systems.meshcat_tablis_source import MeshcatTablisSource
+
+        return MeshcatTablisSource(meshcat)
+    if spec == "lcm":
+        from wbil.systems.lcm_tablis_source import DEVICE_LCM_URL, LcmTablisSource, LcmTablisSourceParams
+
+        return LcmTablisSource(LcmTablisSourceParams(lcm_url=lcm_url or DEVICE_LCM_URL))
+    if spec.startswith("replay:"):
+        from wbil.systems.replay_tablis_source import ReplayTablisSource
+
+        return ReplayTablisSource(spec[len("replay:") :])
+    raise ValueError(f"unknown operator '{spec}': scripted, meshcat, lcm or replay:PATH")
+
+
+@app.command()
+def teleop(
+    task: str = typer.Option("trash_can", help=f"the task ({', '.join(TASKS)}), or a scenario name or YAML path"),
+    operator: str = typer.Option("scripted", help="scripted | meshcat | lcm | replay:PATH"),
+    seed: int | None = typer.Option(None, help="layout and demonstrator seed (default: the scenario's)"),
+    duration: float | None = typer.Option(None, help="simulated seconds (scripted: its script's end + settle)"),
+    meshcat: bool = typer.Option(False, "--meshcat", help="draw the run in Meshcat (prints its URL)"),
+    html: str | None = typer.Option(None, help="write a static HTML replay of the run to this path"),
+    lcm_url: str | None = typer.Option(None, help="LCM URL for --operator lcm (default: udpm multicast on this host)"),
+    save_operator: str | None = typer.Option(None, help="save the operator stream to this .npz (for replay:PATH)"),
+    no_camera: bool = typer.Option(False, "--no-camera", help="run without the head camera (faster)"),
+    as_json: bool = typer.Option(False, "--json", help="print one JSON object with the results"),
+):
+    """Teleoperate a task through the paper's pipeline and report success and timing."""
+    try:
+        loaded = LoadScenario(task)
+    except ScenarioError as e:
+        _Fail(str(e))
+    if not loaded.task:
+        _Fail(f"scenario '{loaded.name}' names no task (set task: box_lift | trash_can | cloth)")
+    if duration is not None and not (duration > 0 and math.isfinite(duration)):
+        _Fail(f"--duration must be a positive number of seconds, got {duration}")
+    if no_camera:
+        loaded.camera.enabled = False
+    viewer = _MakeMeshcat(meshcat or operator == "meshcat", html)
+    from wbil.diagrams.teleop import RunTeleop
+
+    try:
+        source = MakeOperatorSource(operator, meshcat=viewer, lcm_url=lcm_url)
+    except (ValueError, OSError) as e:
+        _Fail(str(e))
+    recorder = {}
+
+    def Extend(builder, parts):
+        if save_operator:
+            from wbil.systems.replay_tablis_source import OperatorStreamRecorder
+
+            recorder["system"] = builder.AddNamedSystem("operator_recorder", OperatorStreamRecorder())
+            builder.Connect(parts["operator"].GetOutputPort("operator_state"), recorder["system"].get_input_port())
+
+    if isinstance(source, str) or duration is not None:
+        run_duration = duration
+    elif hasattr(source, "stream"):  # replay: to the end of the recorded stream
+        run_duration = float(source.stream().t[-1]) + loaded.teleop.settle_s
+    else:
+        run_duration = loaded.duration_s
+    try:
+        result = RunTeleop(
+            loaded,
+            operator=source,
+            seed=seed,
+            duration=run_duration,
+            meshcat=viewer,
+            html_path=html,
+            realtime=operator in ("meshcat", "lcm"),
+            progress=not as_json,
+            extend=Extend,
+        )
+    except ValueError as e:
+        _Fail(f"{loaded.name}: {e}")
+    if save_operator:
+        recorder["system"].Save(save_operator)
+        result["operator_stream"] = save_operator
+    result.pop("hand_feedback_z_trace_N", None)
+    _PrintResult(result, as_json)
+
+
+@app.command()
+def collect(
+    task: str = typer.Option(..., help=f"the task ({', '.join(TASKS)}) or a task scenario name or YAML path"),
+    episodes: int = typer.Option(..., help="number of demonstrations (seeds seed, seed + 1, ...)"),
+    out: str = typer.Option(..., help="episode folder (created if missing)"),
+    seed: int = typer.Option(0, help="first seed"),
+    workers: int = typer.Option(1, help="parallel worker processes"),
+    ray_address: str | None = typer.Option(None, help="run on a Ray cluster instead (needs the ray extra)"),
+    no_video: bool = typer.Option(False, "--no-video", help="skip the MP4 of each episode's camera stream"),
+    as_json: bool = typer.Option(False, "--json", help="print one JSON object with the summary"),
+):
+    """Record scripted teleoperation demonstrations over randomized layouts (HDF5 + MP4 per episode)."""
+    if episodes < 1 or workers < 1:
+        _Fail("--episodes and --workers must be at least 1")
+    try:
+        loaded = LoadScenario(task)
+    except ScenarioError as e:
+        _Fail(str(e))
+    if not loaded.task:
+        _Fail(f"scenario '{loaded.name}' names no task")
+    if not loaded.camera.enabled:
+        _Fail(f"scenario '{loaded.name}': recording needs the head camera (camera.enabled: true)")
+    from wbil.diagrams.collect import Collect
+
+    try:
+        summary = Collect(
+            task,
+            episodes,
+            out,
+            seed=seed,
+            workers=workers,
+            progress=not as_json,
+            ray_address=ray_address,
+            video=not no_video,
+        )
+    except (RuntimeError, ValueError) as e:
+        _Fail(str(e))
+    if not as_json:
+        summary = {k: v for k, v in summary.items() if k != "runs"}
+    _PrintResult(summary, as_json)
+
+
 @app.command()
 def bench(
     push: bool = typer.Option(False, "--push", help="also search the largest survived pelvis pushes (minutes)"),

@@ -69,6 +69,7 @@ def MakeTeleopDiagram(
     meshcat: Meshcat | None = None,
     operator: str | TablisSource = "scripted",
     seed: int | None = None,
+    extend=None,
 ) -> tuple[Diagram, TeleopInfo]:
     """The teleoperation diagram of ``scenario`` (named "teleop"); see the module doc.
 
@@ -77,6 +78,9 @@ def MakeTeleopDiagram(
         meshcat: draw the run there.
         operator: "scripted", or a TablisSource to use as the operator.
         seed: the layout's and the demonstrator's seed (default: the scenario's).
+        extend: ``extend(builder, parts)`` adds systems before the build (recorders);
+            ``parts`` maps "station", "operator", "tablis_interface", "foot_step_commander",
+            "whole_body_controller", "high_freq_pose_generator" to the systems.
     """
     seed = scenario.seed if seed is None else int(seed)
     task = scenario.task
@@ -108,6 +112,8 @@ def MakeTeleopDiagram(
         name = f"{sensor}_wrench_measured"
         builder.Connect(station.GetOutputPort(name), interface.GetInputPort(name))
     builder.Connect(interface.GetOutputPort("feedback"), source.GetInputPort("feedback"))
+    if source.HasInputPort("state"):  # a demonstrator that watches the robot
+        builder.Connect(station.GetOutputPort("state"), source.GetInputPort("state"))
 
     q0 = InitialJointPositions(info)
     pose = AddPoseGeneration(builder, station, info, scenario, source.GetOutputPort("operator_state"), q0)
@@ -119,11 +125,21 @@ def MakeTeleopDiagram(
         pose.high_freq_pose_generator.GetInputPort("q_fingers_commanded"),
     )
     builder.Connect(interface.GetOutputPort("q_fingers_commanded"), pose.opt_pose_generator.GetInputPort("q_fingers"))
-    fsc, _ = AddBalanceController(
+    fsc, wbc = AddBalanceController(
         builder, station, info, scenario, pose.high_freq_pose_generator.GetOutputPort("q_command")
     )
     builder.Connect(fsc.GetOutputPort("contact_mode"), pose.opt_pose_generator.GetInputPort("contact_mode"))
     builder.Connect(fsc.GetOutputPort("contact_mode"), interface.GetInputPort("contact_mode"))
+    if extend is not None:
+        parts = {
+            "station": station,
+            "operator": source,
+            "tablis_interface": interface,
+            "foot_step_commander": fsc,
+            "whole_body_controller": wbc,
+            "high_freq_pose_generator": pose.high_freq_pose_generator,
+        }
+        extend(builder, parts)
     diagram = builder.Build()
     diagram.set_name("teleop")
     return diagram, TeleopInfo(
@@ -141,14 +157,15 @@ def RunTeleop(
     realtime: bool = False,
     progress: bool = False,
     on_built=None,
+    extend=None,
 ) -> dict:
     """Runs a teleoperation of ``scenario.task`` and returns its results (JSON-ready):
     task, seed, success, fell, duration_s, real_time_factor, the task's metrics and
     per-component timing. A scripted operator runs to the end of its script plus
     ``teleop.settle_s``; other sources for ``duration`` (default: the scenario's).
 
-    ``on_built(diagram, teleop_info, simulator)`` is called before the run (to attach
-    recorders); ``realtime`` paces the simulation at wall-clock rate (interactive and
+    ``extend`` is passed to MakeTeleopDiagram; ``on_built(diagram, teleop_info,
+    simulator)`` is called before the run; ``realtime`` paces the simulation at wall-clock rate (interactive and
     network operators)."""
     import sys
     import time
@@ -158,7 +175,7 @@ def RunTeleop(
     from wbil.diagrams.simulate import MONITOR_PERIOD, FallMonitor
     from wbil.diagrams.tasks import MakeTaskMonitor, Percentiles
 
-    diagram, teleop = MakeTeleopDiagram(scenario, meshcat=meshcat, operator=operator, seed=seed)
+    diagram, teleop = MakeTeleopDiagram(scenario, meshcat=meshcat, operator=operator, seed=seed, extend=extend)
     info = teleop.station
     if duration is None:
         duration = teleop.script_end_s + scenario.teleop.settle_s if teleop.script_end_s else scenario.duration_s

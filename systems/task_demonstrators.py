@@ -19,12 +19,12 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
-from pydrake.math import RigidTransform
-from wbil.systems.scripted_operator import ButtonPress, ForceLimit, OperatorWaypoint, ScriptedOperator
+from pydrake.math import RigidTransform, RotationMatrix
+from wbil.systems.scripted_operator import ButtonPress, ForceLimit, OperatorWaypoint, ScriptedOperator, VisualServo
 
 RECORD = ("Rb-2", "Rb-3")
 # The most a demonstrator pushes the pedal with (N).
-PEDAL_FORCE = 100.0
+PEDAL_FORCE = 150.0
 
 
 @dataclass
@@ -70,6 +70,8 @@ class _Plan:
         self.layout, self.style = layout, style
         self.t = 0.0
         self.current: dict[str, np.ndarray] = {}
+        self.rotation: dict[str, np.ndarray] = {}
+        self.servos: list[VisualServo] = []
         self.triggers = (0.0, 0.0)
         self.waypoints = [OperatorWaypoint(0.0)]
         self.presses: list[ButtonPress] = []
@@ -84,7 +86,22 @@ class _Plan:
 
     def Wait(self, seconds: float):
         self.t += seconds
-        self.waypoints.append(OperatorWaypoint(self.t, self._Operator(), self.triggers))
+        rotation = {name: list(w) for name, w in self.rotation.items()}
+        self.waypoints.append(OperatorWaypoint(self.t, self._Operator(), self.triggers, rotation))
+
+    def Turn(self, name: str, R_WTarget: RotationMatrix):
+        """From the next waypoint on, ``name`` turns to the world orientation ``R_WTarget``
+        (the operator turns their hand by the same relative rotation)."""
+        R_rel = R_WTarget @ self.layout.X_WEndEffector[name].rotation().inverse()
+        angle_axis = R_rel.ToAngleAxis()
+        self.rotation[name] = angle_axis.angle() * angle_axis.axis()
+
+    def Servo(self, *names: str, gain: float = 1.5):
+        """From now on the operator corrects ``names`` by watching them (VisualServo)."""
+        for name in names:
+            scale = self.layout.hand_scale if name.endswith("hand") else self.layout.foot_scale
+            p_WStart = list(self.layout.X_WEndEffector[name].translation())
+            self.servos.append(VisualServo(name, p_WStart, scale=scale, gain=gain, t0=self.t))
 
     def Pause(self):
         self.Wait(self.style.pause)
@@ -102,7 +119,7 @@ class _Plan:
         self.Wait(0.3)
 
     def Operator(self) -> ScriptedOperator:
-        return ScriptedOperator(self.waypoints, self.presses, self.force_limits)
+        return ScriptedOperator(self.waypoints, self.presses, self.force_limits, self.servos)
 
 
 def TrashCanDemonstration(layout: TaskLayout, style: DemonstratorStyle) -> ScriptedOperator:
@@ -151,7 +168,56 @@ def TrashCanDemonstration(layout: TaskLayout, style: DemonstratorStyle) -> Scrip
     return plan.Operator()
 
 
-DEMONSTRATIONS = {"trash_can": TrashCanDemonstration}
+# Hook posture of the locked hand (models/jaxon): the locked index and middle fingers lie
+# along the hand frame's +x, from x = -0.01 to +0.07 m, 0.034 m above the frame origin;
+# the palm's front face is about 0.025 m along +x.
+FINGER_HEIGHT = 0.034
+FINGER_REACH = 0.07
+PALM_FRONT = 0.025
+
+
+def BoxLiftDemonstration(layout: TaskLayout, style: DemonstratorStyle) -> ScriptedOperator:
+    """Lock the fingers (Rb-4, Lb-4), bring both hands beside the handles with the hooks
+    pointing at the box, lower them below the bars (the OPG bends the knees), move in
+    under the bars, lift the box 16 cm and hold it, watching the hands (visual servo)."""
+    X_WBox = layout.objects["box"]
+    R_WBox = X_WBox.rotation()
+    hands = {}
+    for name, side in (("left_hand", 1.0), ("right_hand", -1.0)):
+        bar = X_WBox @ np.array([0.0, side * 0.2375, 0.10])
+        outward = side * R_WBox.matrix()[:, 1]  # from the box toward this handle
+        # Fingers (+x of the hand) point back at the box, the hand's -z (its tip) down.
+        R_hook = R_WBox @ RotationMatrix.MakeZRotation(-side * np.pi / 2)
+        hands[name] = (bar, outward, R_hook)
+    plan = _Plan(layout, style)
+    p0 = {name: layout.X_WEndEffector[name].translation() for name in hands}
+    below = 0.0125 + 0.012 + 0.006 + 0.5 * style.depth_extra  # bar radius, finger radius, clearance
+
+    def At(name, out, dz):
+        bar, outward, _ = hands[name]
+        return bar + out * outward + np.array([0.0, 0.0, dz]) - p0[name]
+
+    plan.Wait(0.5)
+    plan.Press(*RECORD)
+    plan.Press("Rb-4", "Lb-4")
+    for name, (_, _, R_hook) in hands.items():
+        plan.Turn(name, R_hook)
+    # Beside the handles, well clear of them, then down: the robot crouches here, away
+    # from the box, and the operator waits for it to settle before going in.
+    plan.Move(3.0, **{name: At(name, 0.20 + style.path_offset, 0.05 + style.lift_extra) for name in hands})
+    plan.Servo(*hands, gain=2.0)
+    plan.Move(3.0, **{name: At(name, 0.20, -below - FINGER_HEIGHT) for name in hands})
+    plan.Wait(2.0)
+    plan.Move(2.0, **{name: At(name, PALM_FRONT + 0.022, -below - FINGER_HEIGHT) for name in hands})
+    plan.Wait(1.0)
+    plan.Move(3.0, **{name: At(name, PALM_FRONT + 0.022, 0.13 - FINGER_HEIGHT) for name in hands})
+    plan.Wait(3.0)
+    plan.Press(*RECORD)
+    plan.Wait(0.5)
+    return plan.Operator()
+
+
+DEMONSTRATIONS = {"trash_can": TrashCanDemonstration, "box_lift": BoxLiftDemonstration}
 
 
 def MakeDemonstrator(task: str, layout: TaskLayout, seed: int) -> tuple[ScriptedOperator, dict]:

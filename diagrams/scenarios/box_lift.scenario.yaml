@@ -11,3 +11,4 @@ objects:
     xyz: [0.45, 0.0, 0.551]
     xyz_range: [0.03, 0.03, 0.0]
     yaw_range_deg: 5.0
+task: box_lift

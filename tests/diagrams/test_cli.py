@@ -54,3 +54,58 @@ def test_bench_json_reports_component_percentiles():
     for component in ("wbc_step", "hfpg_solve", "opg_sqp_tick", "opg_nlp_solve"):
         p50, p95 = report[f"{component}_ms_p50"], report[f"{component}_ms_p95"]
         assert 0.0 < p50 <= p95
+
+
+def test_teleop_json_reports_task_timing_and_outcome():
+    result = _Run("teleop", "--task", "trash_can", "--duration", "1.0", "--no-camera", "--seed", "4", "--json")
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    for key in ("task", "seed", "success", "fell", "duration_s", "real_time_factor", "metrics", "opg_failures"):
+        assert key in report
+    assert report["task"] == "trash_can" and report["seed"] == 4 and report["fell"] is False
+    assert report["success"] is False  # one second is too short to open the lid
+    for key in ("opg_p50", "opg_p95", "hfpg_p50", "hfpg_p95", "wbc_p50", "wbc_p95"):
+        assert report["timing_ms"][key] > 0
+
+
+def test_teleop_bad_operator_is_a_clear_error():
+    for args, expected in (
+        (("teleop", "--operator", "joystick"), "unknown operator 'joystick'"),
+        (("teleop", "--task", "stand"), "names no task"),
+        (("teleop", "--operator", "replay:/nonexistent.npz"), "/nonexistent.npz"),
+    ):
+        result = _Run(*args)
+        assert result.returncode == 2, result
+        assert expected in result.stderr
+        assert "Traceback" not in result.stderr
+
+
+@pytest.mark.slow
+def test_collect_records_loadable_episodes_and_a_kill_loses_only_the_one_in_progress(tmp_path):
+    """A collection killed (SIGKILL) during its second episode leaves the first complete and
+    loadable, with its video, and no trace of the second in the listing."""
+    import signal
+    import time
+
+    from wbil.learning.episodes import ListEpisodes, LoadEpisode
+
+    out = tmp_path / "episodes"
+    process = subprocess.Popen(
+        [*WBIL, "collect", "--task", "trash_can", "--episodes", "3", "--out", str(out), "--seed", "0", "--json"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    deadline = time.time() + 240
+    while time.time() < deadline and not (out / "episode_000000.mp4").exists():
+        time.sleep(0.5)
+    time.sleep(5.0)  # well into the second run
+    process.send_signal(signal.SIGKILL)
+    process.wait(timeout=30)
+    listed = ListEpisodes(out, successful_only=False)
+    assert [p.name for p in listed] == ["episode_000000.h5"]
+    episode = LoadEpisode(listed[0])
+    assert episode.metadata.task == "trash_can" and episode.metadata.seed == 0
+    assert episode.image.shape[1:] == (96, 128, 3) and episode.q_command.shape[1] == 45
+    assert episode.success  # the demonstration opened the lid and came back
+    # Recording spans the demonstration: the record trigger at the start and at the end.
+    assert episode.time[0] < 1.5 and episode.time[-1] > 10.0

@@ -1,0 +1,199 @@
+"""`wbil collect`: scripted teleoperation over randomized layouts, each run recorded.
+
+Each seed is one teleoperation run of the task (diagrams/teleop.py RunTeleop) with an
+EpisodeRecorder in the diagram; the demonstrator presses the record trigger (Rb-2 +
+Rb-3) around its demonstration, and after the run the recorder writes the episode
+with the run's outcome (success, fall, task metrics) as one HDF5 file
+(learning/episodes.py: a temporary name, renamed when complete), plus an MP4 of its
+camera stream. Failed demonstrations are kept and marked (``success`` False);
+training skips them by default.
+
+Seeds run in worker processes (``workers``); each worker builds its own diagram.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+from wbil.diagrams.scenario import LoadScenario
+
+
+def AddEpisodeRecorder(builder, parts, metadata, period: float = 0.1):
+    """An EpisodeRecorder wired to the teleop diagram's ``parts`` (MakeTeleopDiagram ``extend``)."""
+    from wbil.systems.episode_recorder import EpisodeRecorder, EpisodeRecorderParams
+
+    station = parts["station"]
+    if not station.HasOutputPort("head_camera_rgb_image"):
+        raise ValueError("recording needs the head camera (scenario camera.enabled: true)")
+    recorder = builder.AddNamedSystem("episode_recorder", EpisodeRecorder(EpisodeRecorderParams(period), metadata))
+    builder.Connect(station.GetOutputPort("head_camera_rgb_image"), recorder.GetInputPort("head_camera_rgb_image"))
+    for sensor in ("right_wrist", "left_wrist", "right_ankle", "left_ankle"):
+        name = f"{sensor}_wrench_measured"
+        builder.Connect(station.GetOutputPort(name), recorder.GetInputPort(name))
+    builder.Connect(station.GetOutputPort("q_measured"), recorder.GetInputPort("q_measured"))
+    builder.Connect(parts["high_freq_pose_generator"].GetOutputPort("q_command"), recorder.GetInputPort("q_command"))
+    builder.Connect(parts["foot_step_commander"].GetOutputPort("contact_mode"), recorder.GetInputPort("contact_mode"))
+    builder.Connect(parts["tablis_interface"].GetOutputPort("tablis_command"), recorder.GetInputPort("tablis_command"))
+    return recorder
+
+
+def WriteEpisodeVideo(episode_path: Path, fps: float = 10.0) -> Path | None:
+    """An MP4 of the episode's camera stream next to its HDF5 file (None if OpenCV cannot encode)."""
+    import cv2
+    from wbil.learning.episodes import LoadEpisode
+
+    episode = LoadEpisode(episode_path)
+    frames = episode.image
+    path = episode_path.with_suffix(".mp4")
+    partial = path.with_name(f".{path.name}.partial.mp4")
+    height, width = frames.shape[1:3]
+    writer = cv2.VideoWriter(str(partial), cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
+    if not writer.isOpened():
+        return None
+    for frame in frames:
+        writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+    writer.release()
+    os.replace(partial, path)
+    return path
+
+
+def CollectOne(task: str, seed: int, out_dir: str, video: bool = True) -> dict:
+    """One recorded scripted teleoperation of ``task`` (a scenario name or path) with ``seed``."""
+    from wbil.diagrams.teleop import RunTeleop
+    from wbil.learning.episodes import EpisodeMetadata
+
+    scenario = LoadScenario(task)
+    holder = {}
+
+    def Extend(builder, parts):
+        metadata = EpisodeMetadata(task=scenario.task, scenario=scenario.name, seed=seed, operator="scripted")
+        holder["recorder"] = AddEpisodeRecorder(builder, parts, metadata)
+
+    def OnBuilt(diagram, teleop, simulator):
+        metadata = EpisodeMetadata(
+            task=scenario.task, scenario=scenario.name, seed=seed, operator=teleop.operator, style=teleop.style
+        )
+        holder["recorder"].SetMetadata(metadata)
+
+    start = time.perf_counter()
+    result = RunTeleop(scenario, seed=seed, extend=Extend, on_built=OnBuilt)
+    result.pop("hand_feedback_z_trace_N", None)
+    outcome = {"success": result["success"], "fell": result["fell"], "metrics": _JsonSafe(result["metrics"])}
+    paths = holder["recorder"].Finish(out_dir, outcome)
+    videos = [str(v) for v in (WriteEpisodeVideo(p) for p in paths) if v is not None] if video else []
+    return {
+        "seed": seed,
+        "success": result["success"],
+        "fell": result["fell"],
+        "episodes": [str(p) for p in paths],
+        "videos": videos,
+        "rejected": list(holder["recorder"].rejected),
+        "real_time_factor": result["real_time_factor"],
+        "wall_s": time.perf_counter() - start,
+    }
+
+
+def _JsonSafe(value):
+    if isinstance(value, dict):
+        return {k: _JsonSafe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_JsonSafe(v) for v in value]
+    if isinstance(value, float | np.floating):
+        return float(value) if np.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
+
+
+def _Worker(args):
+    task, seed, out_dir, video = args
+    try:
+        return CollectOne(task, seed, out_dir, video)
+    except Exception as error:  # a failed run is reported, the collection goes on
+        return {
+            "seed": seed,
+            "success": False,
+            "fell": False,
+            "episodes": [],
+            "error": f"{type(error).__name__}: {error}",
+        }
+
+
+def RunSeeds(function, jobs: list, workers: int = 1, progress: bool = True, ray_address: str | None = None):
+    """Runs ``function(job)`` for every job, in ``workers`` processes (or on a Ray cluster at
+    ``ray_address``), yielding results as they complete."""
+    bar = None
+    if progress:
+        import sys
+
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(jobs), unit="episode", file=sys.stderr)
+    try:
+        if ray_address:
+            try:
+                import ray
+            except ImportError as error:
+                raise RuntimeError("--ray-address needs Ray: pip install 'wbil[ray]'") from error
+            ray.init(address=ray_address)
+            remote = ray.remote(function)
+            pending = [remote.remote(job) for job in jobs]
+            while pending:
+                done, pending = ray.wait(pending)
+                for ref in done:
+                    if bar is not None:
+                        bar.update()
+                    yield ray.get(ref)
+        elif workers <= 1:
+            for job in jobs:
+                result = function(job)
+                if bar is not None:
+                    bar.update()
+                yield result
+        else:
+            context = multiprocessing.get_context("spawn")
+            with context.Pool(workers) as pool:
+                for result in pool.imap_unordered(function, jobs):
+                    if bar is not None:
+                        bar.update()
+                    yield result
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def Collect(
+    task: str,
+    episodes: int,
+    out: str,
+    seed: int = 0,
+    workers: int = 1,
+    progress: bool = True,
+    ray_address: str | None = None,
+    video: bool = True,
+) -> dict:
+    """Records ``episodes`` scripted demonstrations of ``task`` with seeds ``seed``,
+    ``seed + 1``, ... into ``out``; returns a summary."""
+    Path(out).mkdir(parents=True, exist_ok=True)
+    LoadScenario(task)  # fail early on a bad name
+    start = time.perf_counter()
+    jobs = [(task, seed + k, str(out), video) for k in range(episodes)]
+    runs = sorted(RunSeeds(_Worker, jobs, workers, progress, ray_address), key=lambda r: r["seed"])
+    from wbil.learning.episodes import RebuildIndex
+
+    RebuildIndex(out)
+    return {
+        "task": task,
+        "out": str(out),
+        "episodes": episodes,
+        "successes": sum(bool(r["success"]) for r in runs),
+        "failures": sum(not r["success"] for r in runs),
+        "falls": sum(bool(r.get("fell")) for r in runs),
+        "errors": [r for r in runs if "error" in r],
+        "wall_time_s": time.perf_counter() - start,
+        "runs": runs,
+    }
