@@ -158,6 +158,7 @@ def RunTeleop(
     progress: bool = False,
     on_built=None,
     extend=None,
+    trace: bool = False,
 ) -> dict:
     """Runs a teleoperation of ``scenario.task`` and returns its results (JSON-ready):
     task, seed, success, fell, duration_s, real_time_factor, the task's metrics and
@@ -165,7 +166,8 @@ def RunTeleop(
     ``teleop.settle_s``; other sources for ``duration`` (default: the scenario's).
 
     ``extend`` is passed to MakeTeleopDiagram; ``on_built(diagram, teleop_info,
-    simulator)`` is called before the run; ``realtime`` paces the simulation at wall-clock rate (interactive and
+    simulator)`` is called before the run; with ``trace`` the result has ``trace``: time
+    series (TeleopTrace) for plots; ``realtime`` paces the simulation at wall-clock rate (interactive and
     network operators)."""
     import sys
     import time
@@ -198,6 +200,7 @@ def RunTeleop(
     if meshcat is not None and html_path:
         meshcat.StartRecording(set_visualizations_while_recording=True)
     wbc_ms, hand_feedback_z = [], []
+    tracer = TeleopTrace(diagram, info) if trace else None
     fell, fall_time, fall_reason = False, None, ""
     bar = None
     if progress:
@@ -213,6 +216,8 @@ def RunTeleop(
         simulator.AdvanceTo(t)
         task.Sample(root, MONITOR_PERIOD)
         poses.Sample(root)
+        if tracer is not None:
+            tracer.Sample(root)
         status = wbc.GetOutputPort("status").Eval(wbc.GetMyContextFromRoot(root))
         wbc_ms.append(status.step_ms)
         feedback = interface.GetOutputPort("feedback").Eval(interface.GetMyContextFromRoot(root))
@@ -240,7 +245,8 @@ def RunTeleop(
     metrics = task.Metrics(root)
     pose_metrics = poses.Metrics()
     wbc_p50, wbc_p95 = Percentiles(wbc_ms)
-    return {
+    extra = {"trace": tracer.Arrays()} if tracer is not None else {}
+    return extra | {
         "task": teleop.task,
         "scenario": scenario.name,
         "seed": teleop.seed,
@@ -273,3 +279,39 @@ def RunTeleop(
         "hand_error_rms_m": pose_metrics["hand_error_rms_m"],
         "objects": [{"kind": o.kind, "xyz": [float(x) for x in o.X_WObject.translation()]} for o in info.objects],
     }
+
+
+class TeleopTrace:
+    """Time series of a teleoperation run for plots: the TargetPoseGenerator's hand targets
+    and the achieved hand positions, the measured foot heights, the contact mode and the
+    hands' feedback force (cockpit z)."""
+
+    def __init__(self, diagram: Diagram, info: StationInfo):
+        self._plant = info.plant
+        self._tpg = diagram.GetSubsystemByName("target_pose_generator")
+        self._fsc = diagram.GetSubsystemByName("foot_step_commander")
+        self._interface = diagram.GetSubsystemByName("tablis_interface")
+        self._frames = {
+            name: info.plant.GetFrameByName(END_EFFECTOR_FRAMES[name], info.robot) for name in END_EFFECTORS
+        }
+        self.rows = {key: [] for key in ("t", "hand_target", "hand", "foot_z", "mode", "feedback_z")}
+
+    def Sample(self, root):
+        plant_context = self._plant.GetMyContextFromRoot(root)
+        targets = self._tpg.GetOutputPort("targets").Eval(self._tpg.GetMyContextFromRoot(root))
+        hands = ("right_hand", "left_hand")
+        self.rows["t"].append(root.get_time())
+        self.rows["hand_target"].append([targets.X_W[h].translation() for h in hands])
+        self.rows["hand"].append([self._frames[h].CalcPoseInWorld(plant_context).translation() for h in hands])
+        self.rows["foot_z"].append(
+            [self._frames[f].CalcPoseInWorld(plant_context).translation()[2] for f in ("right_foot", "left_foot")]
+        )
+        fsc_context = self._fsc.GetMyContextFromRoot(root)
+        self.rows["mode"].append(self._fsc.GetOutputPort("contact_mode").Eval(fsc_context).mode)
+        feedback = self._interface.GetOutputPort("feedback").Eval(self._interface.GetMyContextFromRoot(root))
+        self.rows["feedback_z"].append([float(feedback.wrenches.get(h, [0.0] * 6)[5]) for h in hands])
+
+    def Arrays(self) -> dict:
+        import numpy as np
+
+        return {key: (values if key == "mode" else np.array(values)) for key, values in self.rows.items()}
