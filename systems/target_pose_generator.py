@@ -75,6 +75,15 @@ class TargetPoseGeneratorParams:
     # A reset-pose request (Lb-2 + Lb-3) moves the targets to the reset posture's over
     # this time (s), minimum-jerk, then control follows the operator from there.
     reset_duration: float = 2.0
+    # Bad operator input. A sample whose end effector moved more than max_jump (m, operator
+    # frame) from the last accepted one is held (a device glitch: 0.15 m in 10 ms is
+    # 15 m/s); if the operator stays at the new place for jump_persist (s), control
+    # re-bases there, so the robot does not jump either. Targets are kept within
+    # hand_reach / foot_reach (m) of the link's pose at the latch (counted as clamped).
+    max_jump: float = 0.15
+    jump_persist: float = 0.5
+    hand_reach: float = 0.55
+    foot_reach: float = 0.5
 
 
 @dataclass
@@ -96,6 +105,10 @@ class TargetPoseGeneratorStatus:
     rebases: int = 0
     # Reset-pose requests carried out.
     resets: int = 0
+    # Operator samples held because they jumped (max_jump), and ticks with a target
+    # clamped to the reach limits.
+    jump_count: int = 0
+    clamped_count: int = 0
     time: float = 0.0
 
 
@@ -125,6 +138,11 @@ class _TpgState:
     reset_to: dict[str, RigidTransform] = field(default_factory=dict)
     fixed: tuple[str, ...] = ()
     paused: bool = False
+    # The last accepted operator poses, the consecutive jumped ticks, and each link's pose
+    # at the latch (the centre of its reach limit).
+    last_X_C: dict = field(default_factory=dict)
+    jump_ticks: int = 0
+    home: dict = field(default_factory=dict)
 
     def __deepcopy__(self, memo):
         # Drake copies abstract state on every update. Updates replace members and
@@ -260,6 +278,18 @@ class TargetPoseGenerator(LeafSystem):
     def _R(self, s: _TpgState) -> RotationMatrix:
         return s.R_heading @ s.rotation
 
+    def _Reach(self, s: _TpgState, name: str, X: RigidTransform) -> tuple[RigidTransform, bool]:
+        """X with its position pulled back within the link's reach of its latched pose."""
+        if name not in s.home:
+            return X, False
+        reach = self._params.hand_reach if name.endswith("hand") else self._params.foot_reach
+        home = s.home[name].translation()
+        d = X.translation() - home
+        distance = float(np.linalg.norm(d))
+        if distance <= reach:
+            return X, False
+        return RigidTransform(X.rotation(), home + d * (reach / distance)), True
+
     def _Target(self, s: _TpgState, name: str, X_COperator: RigidTransform) -> RigidTransform:
         anchor = s.anchors[name]
         R = self._R(s)
@@ -298,6 +328,25 @@ class TargetPoseGenerator(LeafSystem):
             status.rejected_count += 1
             status.mode = "holding: commanded rotation not finite"
             return
+        if status.latched and s.last_X_C:
+            jump = max(
+                float(np.linalg.norm(X_C[name].translation() - s.last_X_C[name].translation()))
+                for name in END_EFFECTORS
+            )
+            if jump > self._params.max_jump:
+                s.jump_ticks += 1
+                status.jump_count += 1
+                if s.jump_ticks * self._params.period < self._params.jump_persist:
+                    status.mode = f"holding: operator jumped {jump:.2f} m in one tick"
+                    s.targets = copy.copy(s.targets)
+                    s.targets.time = context.get_time()
+                    return
+                # The operator stays there: continue from the held targets.
+                for name in END_EFFECTORS:
+                    s.anchors[name] = _Anchor(X_C[name], s.targets.X_W[name])
+                    s.status.rebases += 1
+            s.jump_ticks = 0
+        s.last_X_C = dict(X_C)
 
         restart = int(command.restart_count) != s.restart_count_seen
         if status.latched and int(command.reset_count) != s.reset_count_seen:
@@ -322,9 +371,13 @@ class TargetPoseGenerator(LeafSystem):
         else:
             status.mode = "following"
             X_W = dict(s.targets.X_W)
+            clamped = False
             for name in END_EFFECTORS:
                 if name not in fixed:
-                    X_W[name] = self._Target(s, name, X_C[name])
+                    X_W[name], was_clamped = self._Reach(s, name, self._Target(s, name, X_C[name]))
+                    clamped = clamped or was_clamped
+            if clamped:
+                status.clamped_count += 1
             root_yaw = _MeanYaw([X_W[f].rotation() for f in _FEET])
             s.targets = EndEffectorTargets(
                 X_W=X_W,
@@ -374,6 +427,8 @@ class TargetPoseGenerator(LeafSystem):
         """Start values from the robot's measured pose and the operator's (paper: start of maneuvering)."""
         poses, R_WHead = self._RobotPoses(q_model)
         s.anchors = {name: _Anchor(X_C[name], poses[name]) for name in END_EFFECTORS}
+        s.home = dict(poses)
+        s.last_X_C = dict(X_C)
         root_yaw = _MeanYaw([poses[f].rotation() for f in _FEET])
         s.R_heading = RotationMatrix.MakeZRotation(root_yaw if self._params.align_with_robot_heading else 0.0)
         s.rotation = rotation

@@ -152,7 +152,8 @@ def test_scales_displacements_per_limb_and_applies_relative_rotations():
 
 def test_fixed_link_holds_and_resumes_without_a_jump():
     x, poses, _ = _RobotState()
-    h = _Harness(x_robot=x)
+    # These moves happen in one tick: no jump filter.
+    h = _Harness(TargetPoseGeneratorParams(max_jump=1.0), x_robot=x)
     h.Tick()
     h.Move("left_hand", dp=(0.05, 0, 0))
     moved = h.Tick().X_W["left_hand"]
@@ -253,7 +254,8 @@ def test_restart_relatches_from_the_measured_robot():
 
 def test_pause_holds_and_resume_continues_from_the_held_targets():
     x, poses, _ = _RobotState()
-    h = _Harness(x_robot=x)
+    # These moves happen in one tick: no jump filter.
+    h = _Harness(TargetPoseGeneratorParams(max_jump=1.0), x_robot=x)
     h.Tick()
     h.command = TablisCommand(paused=True)
     h.Move("right_hand", dp=(0.3, 0.0, 0.0))
@@ -344,3 +346,33 @@ def test_reset_moves_the_hand_targets_to_the_reset_pose_then_follows_from_there(
         [0.1 * params.hand_scale, 0, 0],
         atol=1e-9,
     )
+
+
+def test_a_jump_is_held_then_rebased_without_moving_the_robot():
+    x, poses, _ = _RobotState()
+    params = TargetPoseGeneratorParams(jump_persist=0.05)
+    h = _Harness(params, x_robot=x)
+    h.Tick()
+    h.Move("right_hand", dp=(1.0, 0.0, 0.0))  # a 1 m jump in one tick
+    targets = h.Tick()
+    _AssertPose(targets.X_W["right_hand"], poses["right_hand"])
+    assert h.Status().jump_count == 1 and "jumped" in h.Status().mode
+    # The operator stays there: after jump_persist control re-bases at the held targets.
+    targets = h.Tick(6)
+    _AssertPose(targets.X_W["right_hand"], poses["right_hand"])
+    h.Move("right_hand", dp=(0.05, 0.0, 0.0))
+    np.testing.assert_allclose(
+        h.Tick().X_W["right_hand"].translation(), poses["right_hand"].translation() + [0.048, 0, 0], atol=1e-12
+    )
+
+
+def test_targets_far_outside_the_workspace_are_clamped_to_the_reach():
+    x, poses, _ = _RobotState()
+    params = TargetPoseGeneratorParams(max_jump=10.0, hand_reach=0.8)  # not the default
+    h = _Harness(params, x_robot=x)
+    h.Tick()
+    h.Move("left_hand", dp=(5.0, 0.0, 0.0))
+    targets = h.Tick()
+    d = targets.X_W["left_hand"].translation() - poses["left_hand"].translation()
+    np.testing.assert_allclose(d, [0.8, 0.0, 0.0], atol=1e-9)
+    assert h.Status().clamped_count == 1
