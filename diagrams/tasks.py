@@ -184,3 +184,90 @@ def MakeTaskMonitor(task: str, diagram: Diagram, info: StationInfo) -> TaskMonit
 def Percentiles(values, qs=(50, 95)) -> list[float | None]:
     values = [v for v in values if v is not None and np.isfinite(v)]
     return [float(np.percentile(values, q)) if values else None for q in qs]
+
+
+def RunTask(
+    simulator,
+    diagram: Diagram,
+    info: StationInfo,
+    task: str,
+    duration: float,
+    samplers=(),
+    meshcat=None,
+    html_path: str | None = None,
+    realtime: bool = False,
+    progress: bool = False,
+) -> dict:
+    """Simulates a task run to ``duration`` (teleoperated or autonomous: any diagram with the
+    station, a FootStepCommander and a WholeBodyController) and judges it: the task's success
+    and metrics, falls, the real-time factor and the WBC's step time. Every
+    ``MONITOR_PERIOD`` the task monitor and each of ``samplers`` (objects with
+    ``Sample(root)``) sample the run."""
+    import sys
+    import time
+
+    from wbil.diagrams.simulate import MONITOR_PERIOD, FallMonitor
+
+    root = simulator.get_mutable_context()
+    if realtime:
+        simulator.set_target_realtime_rate(1.0)
+    station = diagram.GetSubsystemByName("station")
+    station_context = station.GetMyContextFromRoot(root)
+    plant_context = info.plant.GetMyContextFromRoot(root)
+    query_port = station.GetOutputPort("query_object")
+    falls = FallMonitor(info, query_port.Eval(station_context).inspector())
+    monitor = MakeTaskMonitor(task, diagram, info)
+    wbc = diagram.GetSubsystemByName("whole_body_controller")
+    simulator.Initialize()
+    if meshcat is not None and html_path:
+        meshcat.StartRecording(set_visualizations_while_recording=True)
+    wbc_ms = []
+    fell, fall_time, fall_reason = False, None, ""
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(
+            total=round(duration, 2), unit="sim s", file=sys.stderr, bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s"
+        )
+    wall_start = time.perf_counter()
+    t = 0.0
+    while t < duration - 1e-9:
+        t = min(duration, t + MONITOR_PERIOD)
+        simulator.AdvanceTo(t)
+        monitor.Sample(root, MONITOR_PERIOD)
+        for sampler in samplers:
+            sampler.Sample(root)
+        wbc_ms.append(wbc.GetOutputPort("status").Eval(wbc.GetMyContextFromRoot(root)).step_ms)
+        if not fell:
+            height = info.plant.EvalBodyPoseInWorld(plant_context, info.joints.pelvis).translation()[2]
+            query = query_port.Eval(station_context)
+            if falls.Fell(height, query):
+                fell, fall_time = True, t
+                names = falls.GroundContacts(query)
+                fall_reason = f"{', '.join(names)} on the ground" if names else "pelvis too low"
+        if bar is not None:
+            bar.n = round(t, 2)
+            bar.refresh()
+    wall = time.perf_counter() - wall_start
+    if bar is not None:
+        bar.close()
+    if meshcat is not None and html_path:
+        meshcat.StopRecording()
+        meshcat.PublishRecording()
+        with open(html_path, "w") as f:
+            f.write(meshcat.StaticHtml())
+    metrics = monitor.Metrics(root)
+    wbc_p50, wbc_p95 = Percentiles(wbc_ms)
+    return {
+        "success": bool(metrics.pop("success") and not fell),
+        "fell": fell,
+        "fall_time_s": fall_time,
+        "fall_reason": fall_reason,
+        "duration_s": duration,
+        "wall_time_s": wall,
+        "real_time_factor": duration / wall if wall > 0 else float("inf"),
+        "metrics": metrics,
+        "timing_ms": {"wbc_p50": wbc_p50, "wbc_p95": wbc_p95},
+        "objects": [{"kind": o.kind, "xyz": [float(x) for x in o.X_WObject.translation()]} for o in info.objects],
+    }

@@ -169,116 +169,77 @@ def RunTeleop(
     simulator)`` is called before the run; with ``trace`` the result has ``trace``: time
     series (TeleopTrace) for plots; ``realtime`` paces the simulation at wall-clock rate (interactive and
     network operators)."""
-    import sys
-    import time
-
     from pydrake.systems.analysis import Simulator
     from wbil.diagrams.pose_generation import PoseRecorder
-    from wbil.diagrams.simulate import MONITOR_PERIOD, FallMonitor
-    from wbil.diagrams.tasks import MakeTaskMonitor, Percentiles
+    from wbil.diagrams.simulate import MONITOR_PERIOD
+    from wbil.diagrams.tasks import RunTask
 
     diagram, teleop = MakeTeleopDiagram(scenario, meshcat=meshcat, operator=operator, seed=seed, extend=extend)
     info = teleop.station
     if duration is None:
         duration = teleop.script_end_s + scenario.teleop.settle_s if teleop.script_end_s else scenario.duration_s
     simulator = Simulator(diagram)
-    root = simulator.get_mutable_context()
-    if realtime:
-        simulator.set_target_realtime_rate(1.0)
-    station = diagram.GetSubsystemByName("station")
-    station_context = station.GetMyContextFromRoot(root)
-    plant_context = info.plant.GetMyContextFromRoot(root)
-    query_port = station.GetOutputPort("query_object")
-    falls = FallMonitor(info, query_port.Eval(station_context).inspector())
-    task = MakeTaskMonitor(teleop.task, diagram, info)
     poses = PoseRecorder(diagram, info)
-    wbc = diagram.GetSubsystemByName("whole_body_controller")
-    interface = diagram.GetSubsystemByName("tablis_interface")
+    feedback = _HandFeedbackRecorder(diagram)
+    samplers = [poses, feedback]
+    tracer = TeleopTrace(diagram, info) if trace else None
+    if tracer is not None:
+        samplers.append(tracer)
     if on_built is not None:
         on_built(diagram, teleop, simulator)
-    simulator.Initialize()
-    if meshcat is not None and html_path:
-        meshcat.StartRecording(set_visualizations_while_recording=True)
-    wbc_ms, hand_feedback_z = [], []
-    tracer = TeleopTrace(diagram, info) if trace else None
-    fell, fall_time, fall_reason = False, None, ""
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(
-            total=round(duration, 2), unit="sim s", file=sys.stderr, bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s"
-        )
-    wall_start = time.perf_counter()
-    t = 0.0
-    while t < duration - 1e-9:
-        t = min(duration, t + MONITOR_PERIOD)
-        simulator.AdvanceTo(t)
-        task.Sample(root, MONITOR_PERIOD)
-        poses.Sample(root)
-        if tracer is not None:
-            tracer.Sample(root)
-        status = wbc.GetOutputPort("status").Eval(wbc.GetMyContextFromRoot(root))
-        wbc_ms.append(status.step_ms)
-        feedback = interface.GetOutputPort("feedback").Eval(interface.GetMyContextFromRoot(root))
-        hand_feedback_z.append(
-            sum(float(feedback.wrenches[h][5]) for h in ("right_hand", "left_hand") if h in feedback.wrenches)
-        )
-        if not fell:
-            height = info.plant.EvalBodyPoseInWorld(plant_context, info.joints.pelvis).translation()[2]
-            query = query_port.Eval(station_context)
-            if falls.Fell(height, query):
-                fell, fall_time = True, t
-                names = falls.GroundContacts(query)
-                fall_reason = f"{', '.join(names)} on the ground" if names else "pelvis too low"
-        if bar is not None:
-            bar.n = round(t, 2)
-            bar.refresh()
-    wall = time.perf_counter() - wall_start
-    if bar is not None:
-        bar.close()
-    if meshcat is not None and html_path:
-        meshcat.StopRecording()
-        meshcat.PublishRecording()
-        with open(html_path, "w") as f:
-            f.write(meshcat.StaticHtml())
-    metrics = task.Metrics(root)
+    result = RunTask(
+        simulator,
+        diagram,
+        info,
+        teleop.task,
+        duration,
+        samplers,
+        meshcat=meshcat,
+        html_path=html_path,
+        realtime=realtime,
+        progress=progress,
+    )
     pose_metrics = poses.Metrics()
-    wbc_p50, wbc_p95 = Percentiles(wbc_ms)
     extra = {"trace": tracer.Arrays()} if tracer is not None else {}
+    result["timing_ms"].update(
+        {
+            "opg_p50": pose_metrics["opg_solve_ms_p50"],
+            "opg_p95": pose_metrics["opg_solve_ms_p95"],
+            "hfpg_p50": pose_metrics["hfpg_solve_ms_p50"],
+            "hfpg_p95": pose_metrics["hfpg_solve_ms_p95"],
+        }
+    )
     return extra | {
         "task": teleop.task,
         "scenario": scenario.name,
         "seed": teleop.seed,
         "operator": teleop.operator,
         "style": teleop.style,
-        "success": bool(metrics.pop("success") and not fell),
-        "fell": fell,
-        "fall_time_s": fall_time,
-        "fall_reason": fall_reason,
-        "duration_s": duration,
-        "wall_time_s": wall,
-        "real_time_factor": duration / wall if wall > 0 else float("inf"),
+        **result,
         "camera_rate_hz": scenario.camera.rate_hz if scenario.camera.enabled else 0.0,
-        "metrics": metrics,
         "hand_feedback_z_N": {
-            "start": hand_feedback_z[0] if hand_feedback_z else None,
+            "start": feedback.values[0] if feedback.values else None,
             "trace_every_s": MONITOR_PERIOD,
         },
-        "hand_feedback_z_trace_N": [round(v, 2) for v in hand_feedback_z],
-        "timing_ms": {
-            "opg_p50": pose_metrics["opg_solve_ms_p50"],
-            "opg_p95": pose_metrics["opg_solve_ms_p95"],
-            "hfpg_p50": pose_metrics["hfpg_solve_ms_p50"],
-            "hfpg_p95": pose_metrics["hfpg_solve_ms_p95"],
-            "wbc_p50": wbc_p50,
-            "wbc_p95": wbc_p95,
-        },
+        "hand_feedback_z_trace_N": [round(v, 2) for v in feedback.values],
         "opg_failures": pose_metrics["opg_failures"],
         "hfpg_failures": pose_metrics["hfpg_failures"],
         "hand_error_rms_m": pose_metrics["hand_error_rms_m"],
-        "objects": [{"kind": o.kind, "xyz": [float(x) for x in o.X_WObject.translation()]} for o in info.objects],
     }
+
+
+class _HandFeedbackRecorder:
+    """The sum of both hands' feedback force z (cockpit frame, N) at each sample."""
+
+    def __init__(self, diagram: Diagram):
+        self._interface = diagram.GetSubsystemByName("tablis_interface")
+        self.values: list[float] = []
+
+    def Sample(self, root):
+        feedback = self._interface.GetOutputPort("feedback").Eval(self._interface.GetMyContextFromRoot(root))
+        self.values.append(
+            sum(float(feedback.wrenches[h][5]) for h in ("right_hand", "left_hand") if h in feedback.wrenches)
+        )
 
 
 class TeleopTrace:
