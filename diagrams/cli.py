@@ -216,6 +216,106 @@ def collect(
 
 
 @app.command()
+def train(
+    data: str = typer.Option(..., help="episode folder (wbil collect --out)"),
+    out: str = typer.Option(..., help="run folder for checkpoints, loss curves and plots"),
+    budget: float | None = typer.Option(None, help="wall-clock budget in seconds (default: the config's)"),
+    epochs: int | None = typer.Option(None, help="PB-LSTM epochs (default: the config's)"),
+    seed: int = typer.Option(0, help="training seed"),
+    as_json: bool = typer.Option(False, "--json", help="print one JSON object with the summary"),
+):
+    """Train the autoencoder and the PB-LSTM on the successful recorded demonstrations."""
+    from wbil.learning.config import TrainConfig
+    from wbil.learning.episodes import EpisodeError
+    from wbil.learning.train import Train
+
+    config = TrainConfig(seed=seed)
+    if budget is not None:
+        config.time_budget_s = budget
+    if epochs is not None:
+        config.epochs = epochs
+    try:
+        summary = Train(data, out, config, progress=not as_json)
+    except (EpisodeError, ValueError, FileNotFoundError) as e:
+        _Fail(str(e))
+    _PrintResult(summary if as_json else {k: v for k, v in summary.items() if not isinstance(v, dict | list)}, as_json)
+
+
+def _EvalWorker(job):
+    from wbil.diagrams.autonomy import RunAutonomy
+
+    task, seed, run, baseline, data_dir, duration = job
+    try:
+        scenario = LoadScenario(task)
+        result = RunAutonomy(scenario, run, seed=seed, duration=duration, baseline=baseline, data_dir=data_dir)
+    except Exception as error:  # one failed run is reported, the evaluation goes on
+        return {"seed": seed, "success": False, "fell": False, "error": f"{type(error).__name__}: {error}"}
+    return result
+
+
+@app.command(name="eval")
+def evaluate(
+    task: str = typer.Option(..., help=f"the task ({', '.join(TASKS)}) or a task scenario name or YAML path"),
+    policy: str | None = typer.Option(None, help="training run folder (wbil train --out)"),
+    episodes: int = typer.Option(20, help="number of seeded layouts"),
+    seed: int = typer.Option(1000, help="first seed (keep it away from the training seeds)"),
+    baseline: str | None = typer.Option(None, help="replay: the mean demonstration played open loop"),
+    data: str | None = typer.Option(None, help="the demonstrations (for --baseline replay)"),
+    duration: float | None = typer.Option(None, help="simulated seconds per run (default: the scenario's)"),
+    workers: int = typer.Option(1, help="parallel worker processes"),
+    ray_address: str | None = typer.Option(None, help="run on a Ray cluster instead (needs the ray extra)"),
+    as_json: bool = typer.Option(False, "--json", help="print one JSON object with the results"),
+):
+    """Run the learned policy (or the replay baseline) on unseen seeded layouts; report the success rate."""
+    try:
+        loaded = LoadScenario(task)
+    except ScenarioError as e:
+        _Fail(str(e))
+    if not loaded.task:
+        _Fail(f"scenario '{loaded.name}' names no task")
+    if baseline is None and policy is None:
+        _Fail("give --policy RUN (or --baseline replay --data DIR)")
+    if baseline not in (None, "replay"):
+        _Fail(f"unknown baseline '{baseline}' (have: replay)")
+    if baseline == "replay" and data is None:
+        _Fail("--baseline replay needs --data DIR (the demonstrations)")
+    if policy is not None and baseline is None:
+        from wbil.learning.policy import LoadPolicy
+
+        try:
+            LoadPolicy(policy)  # a missing or mismatched checkpoint fails here, clearly
+        except Exception as e:
+            _Fail(f"{policy}: {e}")
+    from wbil.diagrams.collect import RunSeeds
+
+    duration = duration if duration is not None else (loaded.teleop.autonomy_duration_s or loaded.duration_s)
+    jobs = [(task, seed + k, policy, baseline, data, duration) for k in range(episodes)]
+    runs = sorted(RunSeeds(_EvalWorker, jobs, workers, not as_json, ray_address), key=lambda r: r["seed"])
+    successes = sum(bool(r["success"]) for r in runs)
+    result = {
+        "task": loaded.task,
+        "controller": baseline or "policy",
+        "policy": policy,
+        "episodes": episodes,
+        "seeds": [seed, seed + episodes - 1],
+        "success_rate": successes / episodes,
+        "successes": successes,
+        "falls": sum(bool(r.get("fell")) for r in runs),
+        "errors": [r for r in runs if "error" in r],
+        "runs": [
+            {
+                k: r.get(k)
+                for k in ("seed", "success", "fell", "fall_reason", "metrics", "timing_ms", "real_time_factor")
+            }
+            for r in runs
+        ],
+    }
+    if not as_json:
+        result = {k: v for k, v in result.items() if k != "runs"}
+    _PrintResult(result, as_json)
+
+
+@app.command()
 def bench(
     push: bool = typer.Option(False, "--push", help="also search the largest survived pelvis pushes (minutes)"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object with the results"),

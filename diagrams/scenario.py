@@ -132,6 +132,8 @@ class TeleopConfig:
     initial_finger_lock: list[bool] = field(default_factory=lambda: [False, False])
     # Simulated seconds after the operator's script ends (scripted operators).
     settle_s: float = 1.0
+    # Simulated seconds of an autonomous run (wbil eval); 0: the scenario's duration_s.
+    autonomy_duration_s: float = 0.0
 
 
 @dataclass

@@ -12,3 +12,5 @@ objects:
     xyz_range: [0.03, 0.02, 0.0]
     yaw_range_deg: 5.0
 task: trash_can
+# An autonomous run (wbil eval) lasts as long as a demonstration and its settling.
+teleop: {autonomy_duration_s: 19.0}
