@@ -43,6 +43,18 @@ def BenchWholeBodyController(scenario_name: str = "squat", duration: float = 4.0
     return _Percentiles("wbc_step", samples[10:])  # skip the first ticks (warm-up)
 
 
+def BenchLearnedPolicy(run_dir: str | None = None, steps: int = 200) -> dict:
+    """LearnedPolicy step times (ms): image encoding, one PB-LSTM step, online PB update
+    (a freshly initialized model of the training configuration when ``run_dir`` is None)."""
+    from wbil.systems.learned_policy import BenchPolicyStep
+
+    times = np.asarray(BenchPolicyStep(run_dir, steps=steps))
+    return {
+        "policy_step_ms_p50": float(np.percentile(times, 50)),
+        "policy_step_ms_p95": float(np.percentile(times, 95)),
+    }
+
+
 def RunBench(push: bool = False) -> dict:
     """The benchmark figures; with ``push``, also the largest survived pushes (slow)."""
     from wbil.diagrams.bench_hfpg import BenchHighFreqPoseGenerator
@@ -51,6 +63,7 @@ def RunBench(push: bool = False) -> dict:
     results = BenchWholeBodyController()
     results.update(BenchHighFreqPoseGenerator())
     results.update(BenchOptPoseGenerator())
+    results.update(BenchLearnedPolicy())
     if push:
         for direction in ("front", "back", "side"):
             results[f"push_{direction}_max_Ns"] = LargestSurvivedPush(direction)

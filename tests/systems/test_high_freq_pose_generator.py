@@ -1,4 +1,3 @@
-import time
 
 import numpy as np
 import pytest
@@ -289,25 +288,22 @@ def test_iteration_limit_uses_the_improved_iterate():
     assert np.all(after < before)
 
 
-def test_warm_start_reduces_the_solve_time():
+def test_warm_start_reaches_the_targets_in_fewer_iterations():
+    """With a budget of three major iterations, the solve warm started from the last
+    solution reaches targets that moved by a millimetre; a cold start from the nominal
+    posture does not get there. (Iterations, not wall time: a timed test would be flaky.)"""
     dut = HighFreqPoseGenerator()
     q_nominal = _Reset()[UPPER]
     targets = _TargetsFrom(_OtherPosture(), X_WPelvis=RigidTransform())
     X_PHands = [targets.X_W[h] for h in HANDS]
     first = dut.SolveUpperBody(X_PHands, targets.R_WHead, q_nominal, q_nominal)
     assert first.success
-    # The next tick: the targets moved by a millimetre.
     moved = [RigidTransform(X.rotation(), X.translation() + [0.001, 0.0, 0.0]) for X in X_PHands]
-    cold, warm = [], []
-    for _ in range(7):
-        start = time.perf_counter()
-        dut.SolveUpperBody(moved, targets.R_WHead, q_nominal, q_nominal)
-        cold.append(time.perf_counter() - start)
-        start = time.perf_counter()
-        result = dut.SolveUpperBody(moved, targets.R_WHead, q_nominal, first.q_upper)
-        warm.append(time.perf_counter() - start)
-        assert result.success and result.position_error.max() < 0.005
-    assert np.median(warm) < 0.7 * np.median(cold), (np.median(warm), np.median(cold))
+    budget = HighFreqPoseGenerator(HighFreqPoseGeneratorParams(major_iterations_limit=3))
+    warm = budget.SolveUpperBody(moved, targets.R_WHead, q_nominal, first.q_upper)
+    cold = budget.SolveUpperBody(moved, targets.R_WHead, q_nominal, q_nominal)
+    assert warm.position_error.max() < 0.005
+    assert cold.position_error.max() > 5 * warm.position_error.max()
 
 
 def test_periodic_update_is_a_zero_order_hold():
