@@ -404,6 +404,7 @@ class TargetPoseGenerator(LeafSystem):
         for foot in _FEET:  # the feet stay where they are
             s.reset_to[foot] = s.targets.X_W[foot]
         s.reset_start = t
+        s.home = dict(s.reset_to)  # the reach limits are centred on the reset posture now
         s.status.resets += 1
 
     def _StepReset(self, s: _TpgState, X_C, t: float):
