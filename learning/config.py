@@ -1,0 +1,132 @@
+"""Typed configurations of the learning stack (kept apart from the models, as in lerobot).
+
+Every checkpoint stores the configuration its model was built from, so a run
+folder is self-describing: ``AutoEncoderConfig`` and ``PBLSTMConfig`` rebuild the
+networks, ``TrainConfig`` records how they were trained, ``PolicyConfig`` says how
+the parametric bias is chosen at run time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+# Version of the run folder's checkpoints (autoencoder.pt, pblstm.pt); bumped on any
+# change that an older LoadPolicy could misread.
+CHECKPOINT_VERSION = 1
+AUTOENCODER_FILE = "autoencoder.pt"
+PBLSTM_FILE = "pblstm.pt"
+SUMMARY_FILE = "train_summary.json"
+
+# Batch keys of a training sequence batch (lerobot style: named constants).
+STATE = "state"  # s: image latent + scaled wrenches
+COMMAND = "command"  # u: whole-body joint command
+MASK = "mask"  # 1 where a time step is real data (sequences are padded to one length)
+DEMO_INDEX = "demo_index"  # row of the parametric bias table
+
+
+@dataclass
+class AutoEncoderConfig:
+    """Args of AutoEncoder: 3 x 96 x 128 RGB -> latent_dim -> RGB."""
+
+    image_height: int = 96
+    image_width: int = 128
+    # Dimension of the latent code (the paper compresses the image to 12 numbers).
+    latent_dim: int = 12
+    # Output channels of the encoder's stride-2 4x4 convolutions (the decoder mirrors them).
+    channels: list[int] = field(default_factory=lambda: [16, 32, 64, 64])
+
+
+@dataclass
+class PBLSTMConfig:
+    """Args of PBLSTM (paper: 4 FC, 2 LSTM, 4 FC layers, tanh, 2-d parametric bias)."""
+
+    # Dimension of s (image latent + wrenches) and u (joint command).
+    state_dim: int = 12 + 24
+    command_dim: int = 45
+    # Dimension of the parametric bias p and number of rows (one per demonstration).
+    pb_dim: int = 2
+    num_demos: int = 1
+    # Widths of the four input FC layers, the LSTM layers and the first three output FC layers.
+    input_widths: list[int] = field(default_factory=lambda: [128, 128, 128, 128])
+    lstm_hidden: int = 128
+    output_widths: list[int] = field(default_factory=lambda: [128, 128, 128])
+
+
+@dataclass
+class TrainConfig:
+    """Args of Train."""
+
+    seed: int = 0
+    # torch threads for the autoencoder (the project's machines have 2 cores) and for the
+    # PB-LSTM, whose small matrix products gain nothing from a second thread. On a busy
+    # machine a second OpenMP thread spins on barriers and runs several times slower than
+    # one, unless the process starts with OMP_WAIT_POLICY=PASSIVE (docs/learning.md).
+    num_threads: int = 2
+    pblstm_threads: int = 1
+    # Wall-clock budget (s) for the whole run; each phase stops early at its share.
+    time_budget_s: float = 540.0
+    # Share of the budget the autoencoder may use (the rest: encoding, PB-LSTM, figures).
+    autoencoder_budget_share: float = 0.5
+    # Seconds kept back at the end for encoding checks, figures and saving.
+    reserve_s: float = 20.0
+
+    # Autoencoder: epochs over all frames, Adam learning rate, minibatch size.
+    autoencoder: AutoEncoderConfig = field(default_factory=AutoEncoderConfig)
+    autoencoder_epochs: int = 10
+    autoencoder_lr: float = 1e-3
+    autoencoder_batch: int = 64
+    # Train the autoencoder on at most this many frames per epoch (random subset; 10 Hz
+    # frames are highly correlated). 0: all frames.
+    autoencoder_frames_per_epoch: int = 4000
+
+    # PB-LSTM: epochs over all demonstrations, Adam learning rates for weights and PBs.
+    pblstm: PBLSTMConfig = field(default_factory=PBLSTMConfig)
+    epochs: int = 400
+    lr: float = 1e-3
+    # The parametric biases get their own (larger) step: each row sees only its demo.
+    pb_lr: float = 1e-2
+    # Demonstrations per minibatch.
+    batch: int = 16
+    # Truncated BPTT window (steps); the LSTM state is carried (detached) across windows.
+    seq_length: int = 50
+    # Gaussian noise (normalized units) added to the network inputs during training, so
+    # the closed loop at run time tolerates its own small errors (0: plain teacher forcing).
+    input_noise: float = 0.02
+    # Gradient norm clip.
+    grad_clip: float = 1.0
+
+    # Normalization: per-dimension std floor (after wrench scaling), for constant dims.
+    std_floor: float = 1e-2
+    # Wrench scaling before normalization: forces / force_scale (N), torques / torque_scale (N m).
+    force_scale: float = 100.0
+    torque_scale: float = 10.0
+
+    # Skip unreadable episode files instead of failing.
+    skip_invalid_episodes: bool = False
+    # Write the figures (loss_curves.png, reconstructions.png, open_loop.png).
+    figures: bool = True
+
+
+@dataclass
+class PolicyConfig:
+    """How LoadPolicy's Policy chooses its parametric bias p.
+
+    ``fixed``: p = ``pb`` (None: the mean of the training PBs). ``online``: start there
+    and re-estimate p from the prediction error of the observed s over the last
+    ``window`` steps (see Policy.UpdatePB).
+    """
+
+    pb_mode: str = "fixed"
+    pb: list[float] | None = None
+    # Online recognition: window length (steps), gradient steps per update, step size,
+    # the largest change of p per gradient step, and how often (every N policy steps).
+    window: int = 10
+    iterations: int = 3
+    step_size: float = 2.0
+    max_step: float = 0.1
+    update_every: int = 1
+    # p stays within the training PBs' bounding box widened by this margin on each side.
+    pb_margin: float = 0.5
+    # torch threads for inference (None: leave torch's setting alone). One thread is
+    # fastest for single-sample steps.
+    num_threads: int | None = 1

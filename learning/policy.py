@@ -1,0 +1,199 @@
+r"""The learned policy at run time: image + wrenches + joints -> next whole-body joint command.
+
+``LoadPolicy(run_dir)`` reads a run folder written by Train. ``Policy.Step`` runs
+the paper's loop once per control period (10 Hz):
+
+1. encode the head camera image to the 12-d latent z_t with the autoencoder;
+2. s_t = (z_t, scaled wrenches), u_t = the command the policy output last step
+   (q_measured on the first step), both z-scored with the training statistics;
+3. one PB-LSTM step with the carried LSTM state (h, c) gives
+   (\hat s_{t+1}, \hat u_{t+1}) = h(s_t, u_t, p);
+4. return the de-normalized \hat u_{t+1} as the joint command.
+
+The parametric bias p is ``fixed`` (a given p, by default the mean of the training
+PBs) or ``online``: the recognition mode of RNNPB, see ``Policy.UpdatePB``.
+"""
+
+from __future__ import annotations
+
+import collections
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+from wbil.learning.checkpoint import LoadRun, Run
+from wbil.learning.config import PolicyConfig
+from wbil.learning.episodes import IMAGE_HEIGHT, IMAGE_WIDTH, SENSOR_NAMES
+from wbil.learning.models import ImagesToTensor, WrenchFeatures
+from wbil.models.jaxon import JOINT_NAMES
+
+PB_MODES = ("fixed", "online")
+
+
+class Policy:
+    r"""A loaded PB-LSTM policy with its recurrent state.
+
+    Online parametric bias (``config.pb_mode == "online"``, after Tani's RNNPB
+    recognition): the policy keeps the last W = ``config.window`` steps' inputs
+    (s_\tau, u_\tau) and the LSTM state before the oldest of them. Before each step
+    (every ``update_every`` steps, once W >= 1 past steps are known) it takes
+    ``config.iterations`` gradient steps on p alone, the network weights frozen:
+
+    .. math::
+
+        E(p) = \frac{1}{W\,n_s} \sum_{\tau=t-W}^{t-1} \lVert \hat s_{\tau+1}(p) - s_{\tau+1} \rVert^2,
+        \qquad
+        p \leftarrow \Pi\bigl(p - \mathrm{clip}_{\delta}(\eta \, \nabla_p E)\bigr)
+
+    where \hat s_{\tau+1}(p) re-runs the window from its stored LSTM state with the
+    candidate p, s are the observed (normalized) sensory states, \eta =
+    ``config.step_size``, clip_\delta limits the norm of one change to \delta =
+    ``config.max_step``, and \Pi clamps p to the training PBs' bounding box widened
+    by ``config.pb_margin``. Only s enters E: u is the policy's own output and says
+    nothing about the demonstrator. The LSTM state at t is then recomputed over the
+    window with the new p.
+
+    Args:
+        run: the models and statistics of a run folder (LoadRun).
+        config: PolicyConfig.
+    """
+
+    def __init__(self, run: Run, config: PolicyConfig | None = None):
+        self.run = run
+        self.config = config or PolicyConfig()
+        if self.config.pb_mode not in PB_MODES:
+            raise ValueError(f"pb_mode {self.config.pb_mode!r} is not one of {PB_MODES}")
+        if self.config.num_threads is not None:
+            torch.set_num_threads(self.config.num_threads)
+        for parameter in list(run.autoencoder.parameters()) + list(run.pblstm.parameters()):
+            parameter.requires_grad_(False)
+        training_pb = run.pblstm.pb.detach().clone()
+        margin = self.config.pb_margin
+        self.pb_lower = training_pb.min(dim=0).values - margin
+        self.pb_upper = training_pb.max(dim=0).values + margin
+        if self.config.pb is not None:
+            initial = torch.as_tensor(self.config.pb, dtype=torch.float32)
+            if initial.shape != (run.pblstm.config.pb_dim,):
+                raise ValueError(f"pb {self.config.pb} must have {run.pblstm.config.pb_dim} entries")
+        else:
+            initial = training_pb.mean(dim=0)
+        self._initial_pb = initial
+        self._state_mean = torch.as_tensor(run.state_normalizer.mean)
+        self._state_std = torch.as_tensor(run.state_normalizer.std)
+        self._command_mean = torch.as_tensor(run.command_normalizer.mean)
+        self._command_std = torch.as_tensor(run.command_normalizer.std)
+        self.Reset()
+
+    @property
+    def pb(self) -> np.ndarray:
+        """The parametric bias in use."""
+        return self._pb.numpy().copy()
+
+    @property
+    def steps(self) -> int:
+        return self._steps
+
+    @property
+    def prediction_error(self) -> float:
+        """RMS (normalized units) of the last step's observed s against its prediction (nan before)."""
+        return self._prediction_error
+
+    def Reset(self) -> None:
+        """Forgets the recurrent state, the last command and the PB estimate (new episode)."""
+        self._pb = self._initial_pb.clone()
+        self._hidden = None
+        self._previous_command = None
+        self._predicted_state = None
+        self._prediction_error = float("nan")
+        self._steps = 0
+        # Past steps: (LSTM state before the step, s, u), normalized.
+        self._window = collections.deque(maxlen=max(1, self.config.window))
+
+    def _StateVector(self, image_rgb: np.ndarray, wrenches: np.ndarray) -> torch.Tensor:
+        latent = self.run.autoencoder.Encode(ImagesToTensor(image_rgb))[0]
+        wrench = torch.as_tensor(WrenchFeatures(wrenches, self.run.force_scale, self.run.torque_scale))
+        return (torch.cat([latent, wrench]) - self._state_mean) / self._state_std
+
+    def Step(self, image_rgb: np.ndarray, wrenches: np.ndarray, q_measured: np.ndarray) -> np.ndarray:
+        """The next joint command (45, wbil joint order, rad).
+
+        Args:
+            image_rgb: (96, 128, 3) uint8 RGB (or RGBA; alpha is dropped).
+            wrenches: (4, 6) [f; tau] per sensor, SENSOR_NAMES order.
+            q_measured: (45,) measured joint angles.
+
+        Returns the prediction; when an input or the prediction is not finite the result
+        is not finite and the policy's state is left as it was (the caller holds).
+        """
+        image_rgb = np.asarray(image_rgb)
+        wrenches = np.asarray(wrenches, dtype=np.float32)
+        q_measured = np.asarray(q_measured, dtype=np.float32)
+        if image_rgb.shape[:2] != (IMAGE_HEIGHT, IMAGE_WIDTH) or image_rgb.ndim != 3 or image_rgb.shape[2] < 3:
+            raise ValueError(f"image must be ({IMAGE_HEIGHT}, {IMAGE_WIDTH}, 3), got {image_rgb.shape}")
+        if wrenches.shape != (len(SENSOR_NAMES), 6):
+            raise ValueError(f"wrenches must be ({len(SENSOR_NAMES)}, 6), got {wrenches.shape}")
+        if q_measured.shape != (len(JOINT_NAMES),):
+            raise ValueError(f"q_measured must be ({len(JOINT_NAMES)},), got {q_measured.shape}")
+        if not (np.all(np.isfinite(wrenches)) and np.all(np.isfinite(q_measured))):
+            return np.full(len(JOINT_NAMES), np.nan)
+        with torch.no_grad():
+            state = self._StateVector(image_rgb, wrenches)
+            raw_command = self._previous_command if self._previous_command is not None else torch.from_numpy(q_measured)
+            command = (raw_command - self._command_mean) / self._command_std
+        if self._predicted_state is not None:
+            self._prediction_error = float(torch.sqrt(torch.mean((state - self._predicted_state) ** 2)))
+        online = self.config.pb_mode == "online"
+        before = (self._pb, self._hidden)
+        if online and self._window and self._steps % max(1, self.config.update_every) == 0:
+            self.UpdatePB(state)
+        with torch.no_grad():
+            predicted_state, predicted_command, hidden = self.run.pblstm.Step(state, command, self._pb, self._hidden)
+            q_next = predicted_command * self._command_std + self._command_mean
+        if not bool(torch.all(torch.isfinite(q_next))):
+            self._pb, self._hidden = before
+            return q_next.double().numpy()
+        if online:
+            self._window.append((self._hidden, state, command))
+        self._hidden = hidden
+        self._previous_command = q_next
+        self._predicted_state = predicted_state
+        self._steps += 1
+        return q_next.double().numpy()
+
+    def UpdatePB(self, current_state: torch.Tensor) -> float:
+        """The online PB update (see the class docstring) with the newest observed s
+        ``current_state`` (normalized); returns the window error E after the update."""
+        hidden0 = self._window[0][0]
+        states = torch.stack([entry[1] for entry in self._window]).unsqueeze(0)
+        commands = torch.stack([entry[2] for entry in self._window]).unsqueeze(0)
+        targets = torch.cat([states[:, 1:], current_state.view(1, 1, -1)], dim=1)
+        pb = self._pb.clone()
+        for _ in range(self.config.iterations):
+            pb.requires_grad_(True)
+            predicted, _, _ = self.run.pblstm(states, commands, pb.view(1, -1), hidden0)
+            error = torch.mean((predicted - targets) ** 2)
+            (gradient,) = torch.autograd.grad(error, pb)
+            with torch.no_grad():
+                change = -self.config.step_size * gradient
+                norm = float(torch.linalg.norm(change))
+                if norm > self.config.max_step:
+                    change *= self.config.max_step / norm
+                pb = torch.maximum(torch.minimum(pb + change, self.pb_upper), self.pb_lower).detach()
+        with torch.no_grad():
+            predicted, _, hidden = self.run.pblstm(states, commands, pb.view(1, -1), hidden0)
+            error = float(torch.mean((predicted - targets) ** 2))
+        if np.isfinite(error) and bool(torch.all(torch.isfinite(pb))):
+            self._pb = pb
+            self._hidden = hidden
+        return error
+
+
+def LoadPolicy(run_dir: str | os.PathLike, config: PolicyConfig | None = None) -> Policy:
+    """The policy of a run folder written by Train.
+
+    Raises CheckpointError (wbil.learning.checkpoint) with a clear message for a missing
+    folder or file, a damaged checkpoint, another checkpoint version, or joint or sensor
+    names that differ from the current robot model.
+    """
+    return Policy(LoadRun(Path(run_dir)), config)

@@ -1,0 +1,503 @@
+"""Training: the image autoencoder, then the PB-LSTM over all successful demonstrations.
+
+``Train(data_dir, out_dir, config)`` runs the paper's two stages ("Teaching and
+Learning"):
+
+1. the autoencoder learns to compress every recorded 128x96 frame to 12 numbers;
+2. every frame is encoded, s_t = (latent, scaled wrenches) and u_t = q_command
+   are z-scored, and the PB-LSTM learns (s_{t+1}, u_{t+1}) = h(s_t, u_t, p_k) with
+   Adam on the MSE of the next-step prediction (teacher forcing, truncated BPTT
+   with the LSTM state carried across windows), each demonstration k with its
+   own parametric bias p_k, initialized to 0 and learned with the weights.
+
+The run folder gets ``autoencoder.pt``, ``pblstm.pt``, ``train_summary.json`` and
+the figures ``loss_curves.png``, ``reconstructions.png``, ``open_loop.png`` and
+``pb.png``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+from wbil.learning.checkpoint import Run, SaveRun
+from wbil.learning.config import (
+    COMMAND,
+    DEMO_INDEX,
+    MASK,
+    STATE,
+    SUMMARY_FILE,
+    PBLSTMConfig,
+    TrainConfig,
+)
+from wbil.learning.episodes import SENSOR_NAMES, Episode, EpisodeError, ListEpisodes, LoadEpisode
+from wbil.learning.models import PBLSTM, AutoEncoder, ImagesToTensor, LayerStructure, Normalizer, WrenchFeatures
+from wbil.models.jaxon import HAND_JOINT_NAMES, JOINT_NAMES
+
+
+@dataclass
+class Sequences:
+    """Normalized training sequences, padded to one length (lerobot-style batch keys)."""
+
+    # (K, T_max, state_dim), (K, T_max, command_dim), (K, T_max) float32 (1 = real step).
+    state: torch.Tensor
+    command: torch.Tensor
+    mask: torch.Tensor
+    lengths: list[int]
+
+    def Batch(self, demo_index: torch.Tensor, start: int, stop: int) -> dict[str, torch.Tensor]:
+        return {
+            STATE: self.state[demo_index, start:stop],
+            COMMAND: self.command[demo_index, start:stop],
+            MASK: self.mask[demo_index, start:stop],
+            DEMO_INDEX: demo_index,
+        }
+
+
+def _Deadline(seconds: float | None) -> float:
+    return math.inf if seconds is None else time.monotonic() + seconds
+
+
+def LoadTrainingEpisodes(data_dir: str | os.PathLike, config: TrainConfig) -> tuple[list[Episode], list[str]]:
+    """The successful episodes of ``data_dir`` and their file names."""
+    paths = ListEpisodes(data_dir, successful_only=True, strict=not config.skip_invalid_episodes)
+    episodes, names = [], []
+    for path in paths:
+        try:
+            episodes.append(LoadEpisode(path))
+        except EpisodeError:
+            if not config.skip_invalid_episodes:
+                raise
+            continue
+        names.append(path.name)
+    if not episodes:
+        raise ValueError(f"no successful episodes in {data_dir}")
+    return episodes, names
+
+
+def TrainAutoEncoder(
+    frames: np.ndarray,
+    config: TrainConfig,
+    validation_frames: np.ndarray | None = None,
+    time_budget_s: float | None = None,
+    progress: bool = True,
+    indices: np.ndarray | None = None,
+) -> tuple[AutoEncoder, dict]:
+    """Trains an AutoEncoder on (N, 96, 128, 3) uint8 ``frames`` (only those at ``indices``
+    if given) with Adam on the pixel MSE.
+
+    Each epoch draws ``config.autoencoder_frames_per_epoch`` frames at random (0: all).
+    Returns the model (eval mode) and {"train_loss", "validation_loss", "epochs", "seconds"}.
+    """
+    start = time.monotonic()
+    deadline = _Deadline(time_budget_s)
+    generator = torch.Generator().manual_seed(config.seed)
+    model = AutoEncoder(config.autoencoder)
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.autoencoder_lr)
+    frames_tensor = torch.from_numpy(np.ascontiguousarray(frames))
+    pool = torch.as_tensor(np.arange(len(frames)) if indices is None else np.asarray(indices), dtype=torch.long)
+    per_epoch = min(config.autoencoder_frames_per_epoch or len(pool), len(pool))
+    history = {"train_loss": [], "validation_loss": [], "epochs": 0}
+    bar = tqdm(range(config.autoencoder_epochs), desc="autoencoder", disable=not progress, unit="epoch")
+    for _ in bar:
+        model.train()
+        order = pool[torch.randperm(len(pool), generator=generator)[:per_epoch]]
+        total, count = 0.0, 0
+        for i in range(0, per_epoch, config.autoencoder_batch):
+            images = ImagesToTensor(frames_tensor[order[i : i + config.autoencoder_batch]])
+            reconstruction, _ = model(images)
+            loss = torch.nn.functional.mse_loss(reconstruction, images)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            total += loss.item() * len(images)
+            count += len(images)
+            if time.monotonic() > deadline:
+                break
+        history["train_loss"].append(total / count)
+        history["epochs"] += 1
+        if validation_frames is not None and len(validation_frames):
+            history["validation_loss"].append(ReconstructionLoss(model, validation_frames))
+        bar.set_postfix(loss=f"{history['train_loss'][-1]:.5f}")
+        if time.monotonic() > deadline:
+            break
+    model.eval()
+    history["seconds"] = time.monotonic() - start
+    return model, history
+
+
+@torch.no_grad()
+def ReconstructionLoss(model: AutoEncoder, frames: np.ndarray, batch: int = 256) -> float:
+    """Mean pixel MSE of ``model`` on (N, H, W, 3) uint8 ``frames``."""
+    model.eval()
+    total = 0.0
+    for i in range(0, len(frames), batch):
+        images = ImagesToTensor(frames[i : i + batch])
+        total += torch.nn.functional.mse_loss(model(images)[0], images, reduction="sum").item()
+    return total / (len(frames) * np.prod(frames.shape[1:]))
+
+
+@torch.no_grad()
+def EncodeFrames(model: AutoEncoder, frames: np.ndarray, batch: int = 256) -> np.ndarray:
+    """(N, H, W, 3) uint8 -> (N, latent_dim) float32 latents."""
+    model.eval()
+    out = [model.Encode(ImagesToTensor(frames[i : i + batch])) for i in range(0, len(frames), batch)]
+    return torch.cat(out).numpy()
+
+
+def StatesAndCommands(
+    episodes: list[Episode], latents: list[np.ndarray], config: TrainConfig
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Raw s_t = (latent, scaled wrenches) and u_t = q_command of every episode."""
+    states = [
+        np.concatenate([z, WrenchFeatures(e.wrench, config.force_scale, config.torque_scale)], axis=1)
+        for e, z in zip(episodes, latents, strict=True)
+    ]
+    commands = [e.q_command.astype(np.float32) for e in episodes]
+    return states, commands
+
+
+def MakeSequences(
+    states: list[np.ndarray], commands: list[np.ndarray], state_normalizer: Normalizer, command_normalizer: Normalizer
+) -> Sequences:
+    """Normalized, zero-padded sequences with their mask."""
+    lengths = [len(s) for s in states]
+    count, longest = len(states), max(lengths)
+    state = torch.zeros(count, longest, states[0].shape[1])
+    command = torch.zeros(count, longest, commands[0].shape[1])
+    mask = torch.zeros(count, longest)
+    for k, (s, u) in enumerate(zip(states, commands, strict=True)):
+        state[k, : len(s)] = torch.from_numpy(state_normalizer.Normalize(s))
+        command[k, : len(u)] = torch.from_numpy(command_normalizer.Normalize(u))
+        mask[k, : len(s)] = 1.0
+    return Sequences(state, command, mask, lengths)
+
+
+def _MaskedMse(prediction: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    error = ((prediction - target) ** 2).mean(dim=-1)
+    return (error * mask).sum() / mask.sum().clamp(min=1.0)
+
+
+def PBLSTMLoss(
+    model: PBLSTM, batch: dict[str, torch.Tensor], hidden=None, input_noise: float = 0.0, generator=None
+) -> tuple[torch.Tensor, dict]:
+    """Next-step MSE over a window (lerobot-style ``forward(batch) -> (loss, info)``).
+
+    Inputs are steps [0, L-1) of the window, targets steps [1, L); the mask of the
+    target step weights it. Returns (loss, {"hidden": (h, c) after the window's
+    inputs, "state_loss", "command_loss"}).
+    """
+    state, command, mask = batch[STATE], batch[COMMAND], batch[MASK]
+    inputs_s, inputs_u = state[:, :-1], command[:, :-1]
+    if input_noise > 0:
+        inputs_s = inputs_s + input_noise * torch.randn(inputs_s.shape, generator=generator)
+        inputs_u = inputs_u + input_noise * torch.randn(inputs_u.shape, generator=generator)
+    pb = model.pb[batch[DEMO_INDEX]]
+    predicted_s, predicted_u, hidden = model(inputs_s, inputs_u, pb, hidden)
+    target_mask = mask[:, 1:]
+    dims = model.output_dim
+    state_loss = _MaskedMse(predicted_s, state[:, 1:], target_mask)
+    command_loss = _MaskedMse(predicted_u, command[:, 1:], target_mask)
+    # MSE over all of (s, u): weight each part by its share of the output dims.
+    loss = (state_loss * predicted_s.shape[-1] + command_loss * predicted_u.shape[-1]) / dims
+    return loss, {"hidden": hidden, "state_loss": state_loss.detach(), "command_loss": command_loss.detach()}
+
+
+def TrainPBLSTM(
+    sequences: Sequences,
+    config: TrainConfig,
+    time_budget_s: float | None = None,
+    progress: bool = True,
+) -> tuple[PBLSTM, dict]:
+    """Trains a PBLSTM (one PB row per sequence) on normalized ``sequences``.
+
+    Each epoch visits every demonstration once, ``config.batch`` at a time; each batch
+    runs through its sequences in windows of ``config.seq_length`` steps, one Adam step
+    per window, the LSTM state carried across windows (detached: truncated BPTT).
+    Windows overlap by one step so that every transition t -> t+1 is a target once.
+    Returns the model (eval mode) and {"loss", "epochs", "steps", "seconds"}.
+    """
+    start = time.monotonic()
+    deadline = _Deadline(time_budget_s)
+    torch.manual_seed(config.seed)
+    generator = torch.Generator().manual_seed(config.seed + 1)
+    count, longest, state_dim = sequences.state.shape
+    model_config = PBLSTMConfig(**{**asdict(config.pblstm), "num_demos": count, "state_dim": state_dim})
+    model_config.command_dim = sequences.command.shape[2]
+    model = PBLSTM(model_config)
+    weights = [p for name, p in model.named_parameters() if name != "pb"]
+    optimizer = torch.optim.Adam([{"params": weights, "lr": config.lr}, {"params": [model.pb], "lr": config.pb_lr}])
+    history = {"loss": [], "state_loss": [], "command_loss": [], "epochs": 0, "steps": 0}
+    window = max(2, config.seq_length + 1)
+    bar = tqdm(range(config.epochs), desc="pb-lstm", disable=not progress, unit="epoch")
+    for _ in bar:
+        model.train()
+        totals = np.zeros(3)
+        weight = 0.0
+        order = torch.randperm(count, generator=generator)
+        for b in range(0, count, config.batch):
+            demo_index = order[b : b + config.batch]
+            hidden = None
+            for t0 in range(0, longest - 1, window - 1):
+                batch = sequences.Batch(demo_index, t0, min(t0 + window, longest))
+                steps = batch[MASK][:, 1:].sum().item()
+                if steps == 0:
+                    break
+                loss, info = PBLSTMLoss(model, batch, hidden, config.input_noise, generator)
+                optimizer.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(weights, config.grad_clip)
+                optimizer.step()
+                hidden = tuple(h.detach() for h in info["hidden"])
+                totals += steps * np.array([loss.item(), info["state_loss"].item(), info["command_loss"].item()])
+                weight += steps
+                history["steps"] += 1
+        for key, value in zip(("loss", "state_loss", "command_loss"), totals / weight, strict=True):
+            history[key].append(float(value))
+        history["epochs"] += 1
+        bar.set_postfix(loss=f"{history['loss'][-1]:.4f}")
+        if time.monotonic() > deadline:
+            break
+    model.eval()
+    history["seconds"] = time.monotonic() - start
+    return model, history
+
+
+@torch.no_grad()
+def OneStepPredictions(model: PBLSTM, sequences: Sequences, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Teacher-forced one-step predictions (normalized) of demo ``k``: rows t predict step t+1."""
+    n = sequences.lengths[k]
+    s, u, _ = model(sequences.state[k : k + 1, : n - 1], sequences.command[k : k + 1, : n - 1], model.pb[k : k + 1])
+    return s[0].numpy(), u[0].numpy()
+
+
+@torch.no_grad()
+def FreeRun(model: PBLSTM, sequences: Sequences, k: int, recorded_state: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Demo ``k`` generated by the network from its first step, feeding back its own
+    predicted u, and its own predicted s too unless ``recorded_state`` (then s_t comes
+    from the recording, as the policy runs: u_t is always its own last output). Rows t
+    are steps t+1 (normalized)."""
+    n = sequences.lengths[k]
+    s, u, hidden = sequences.state[k, 0], sequences.command[k, 0], None
+    out_s, out_u = [], []
+    for t in range(n - 1):
+        if recorded_state:
+            s = sequences.state[k, t]
+        s, u, hidden = model.Step(s, u, model.pb[k], hidden)
+        out_s.append(s.numpy())
+        out_u.append(u.numpy())
+    return np.array(out_s), np.array(out_u)
+
+
+@torch.no_grad()
+def TeacherForcedMse(model: PBLSTM, sequences: Sequences) -> float:
+    """Next-step MSE (normalized units) over every demonstration, without input noise."""
+    batch = sequences.Batch(torch.arange(sequences.state.shape[0]), 0, sequences.state.shape[1])
+    loss, _ = PBLSTMLoss(model, batch)
+    return float(loss)
+
+
+def Train(
+    data_dir: str | os.PathLike, out_dir: str | os.PathLike, config: TrainConfig | None = None, progress: bool = True
+) -> dict:
+    """Trains the autoencoder and the PB-LSTM on the successful episodes of ``data_dir``
+    and writes the run folder ``out_dir``. Returns the summary (also ``train_summary.json``)."""
+    config = config or TrainConfig()
+    threads = torch.get_num_threads()
+    torch.set_num_threads(config.num_threads)
+    try:
+        return _Train(Path(data_dir), Path(out_dir), config, progress)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _Train(data_dir: Path, out_dir: Path, config: TrainConfig, progress: bool) -> dict:
+    start = time.monotonic()
+    budget_end = start + config.time_budget_s
+    out_dir.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    timings = {}
+
+    episodes, names = LoadTrainingEpisodes(data_dir, config)
+    frames = np.concatenate([e.image for e in episodes])
+    offsets = np.cumsum([0] + [len(e) for e in episodes])
+    for k, episode in enumerate(episodes):
+        episode.image = frames[offsets[k] : offsets[k + 1]]  # one copy of the images in memory
+    timings["load_s"] = time.monotonic() - start
+
+    # Hold out whole episodes to measure how the autoencoder does on unseen scenes (all
+    # episodes still feed the PB-LSTM).
+    held_out = set(rng.choice(len(episodes), size=len(episodes) // 10, replace=False).tolist())
+    in_training = np.ones(len(frames), dtype=bool)
+    for k in held_out:
+        in_training[offsets[k] : offsets[k + 1]] = False
+    ae_budget = max(1.0, config.autoencoder_budget_share * config.time_budget_s - (time.monotonic() - start))
+    autoencoder, ae_history = TrainAutoEncoder(
+        frames, config, frames[~in_training], ae_budget, progress, indices=np.flatnonzero(in_training)
+    )
+    timings["autoencoder_s"] = ae_history["seconds"]
+
+    t = time.monotonic()
+    all_latents = EncodeFrames(autoencoder, frames)
+    latents = [all_latents[offsets[k] : offsets[k + 1]] for k in range(len(episodes))]
+    states, commands = StatesAndCommands(episodes, latents, config)
+    state_normalizer = Normalizer.Fit(np.concatenate(states), config.std_floor)
+    command_normalizer = Normalizer.Fit(np.concatenate(commands), config.std_floor)
+    sequences = MakeSequences(states, commands, state_normalizer, command_normalizer)
+    timings["encode_s"] = time.monotonic() - t
+
+    lstm_budget = max(1.0, budget_end - config.reserve_s - time.monotonic())
+    torch.set_num_threads(config.pblstm_threads)
+    pblstm, lstm_history = TrainPBLSTM(sequences, config, lstm_budget, progress)
+    timings["pblstm_s"] = lstm_history["seconds"]
+
+    run = Run(
+        autoencoder=autoencoder,
+        pblstm=pblstm,
+        state_normalizer=state_normalizer,
+        command_normalizer=command_normalizer,
+        force_scale=config.force_scale,
+        torque_scale=config.torque_scale,
+        demos=names,
+        styles=[e.metadata.style for e in episodes],
+    )
+    SaveRun(out_dir, run)
+
+    t = time.monotonic()
+    figures = []
+    if config.figures:
+        figures = _Figures(out_dir, run, episodes, sequences, ae_history, lstm_history, sorted(held_out))
+    timings["figures_s"] = time.monotonic() - t
+    timings["total_s"] = time.monotonic() - start
+
+    pb = pblstm.pb.detach().numpy()
+    summary = {
+        "data_dir": str(data_dir),
+        "out_dir": str(out_dir),
+        "num_episodes": len(episodes),
+        "num_frames": int(len(frames)),
+        "episode_lengths": [len(e) for e in episodes],
+        "autoencoder": {
+            "epochs": ae_history["epochs"],
+            "train_loss": ae_history["train_loss"],
+            "validation_loss": ae_history["validation_loss"],
+            "validation_episodes": [names[k] for k in sorted(held_out)],
+        },
+        "pblstm": {
+            "epochs": lstm_history["epochs"],
+            "optimizer_steps": lstm_history["steps"],
+            "loss": lstm_history["loss"],
+            "state_loss": lstm_history["state_loss"],
+            "command_loss": lstm_history["command_loss"],
+            "teacher_forced_mse": TeacherForcedMse(pblstm, sequences),
+            "layers": LayerStructure(pblstm),
+        },
+        "pb": {name: pb[k].tolist() for k, name in enumerate(names)},
+        "styles": {name: e.metadata.style for name, e in zip(names, episodes, strict=True)},
+        "timings": timings,
+        "figures": figures,
+        "config": asdict(config),
+    }
+    (out_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def _Figures(out_dir, run: Run, episodes, sequences, ae_history, lstm_history, held_out) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
+    axes[0].plot(ae_history["train_loss"], label="train")
+    if ae_history["validation_loss"]:
+        axes[0].plot(ae_history["validation_loss"], label="held-out episodes")
+    axes[0].set(title="autoencoder", xlabel="epoch", ylabel="pixel MSE", yscale="log")
+    axes[0].legend()
+    for key in ("loss", "state_loss", "command_loss"):
+        axes[1].plot(lstm_history[key], label={"loss": "(s, u)", "state_loss": "s", "command_loss": "u"}[key])
+    axes[1].set(title="PB-LSTM next-step", xlabel="epoch", ylabel="MSE (normalized)", yscale="log")
+    axes[1].legend()
+    fig.tight_layout()
+    fig.savefig(out_dir / "loss_curves.png", dpi=100)
+    plt.close(fig)
+    written.append("loss_curves.png")
+
+    # Originals against their decodings, from held-out episodes when there are some.
+    sources = held_out or list(range(len(episodes)))
+    picks = [(sources[i % len(sources)], f) for i, f in enumerate(np.linspace(0.0, 0.99, 6))]
+    originals = np.stack([episodes[k].image[int(f * len(episodes[k]))] for k, f in picks])
+    with torch.no_grad():
+        decoded = run.autoencoder(ImagesToTensor(originals))[0].permute(0, 2, 3, 1).numpy()
+    fig, axes = plt.subplots(2, len(picks), figsize=(2.2 * len(picks), 3.6))
+    for i in range(len(picks)):
+        axes[0, i].imshow(originals[i])
+        axes[1, i].imshow(np.clip(decoded[i], 0.0, 1.0))
+        axes[0, i].set_title(f"ep {picks[i][0]}, t={int(picks[i][1] * len(episodes[picks[i][0]]))}", fontsize=8)
+        for ax in axes[:, i]:
+            ax.axis("off")
+    axes[0, 0].text(-10, 48, "original", rotation=90, va="center", ha="right")
+    axes[1, 0].text(-10, 48, "decoded", rotation=90, va="center", ha="right")
+    fig.suptitle("held-out episodes" if held_out else "training episodes", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out_dir / "reconstructions.png", dpi=100)
+    plt.close(fig)
+    written.append("reconstructions.png")
+
+    k = 0
+    one_step_s, one_step_u = OneStepPredictions(run.pblstm, sequences, k)
+    loop_s, loop_u = FreeRun(run.pblstm, sequences, k, recorded_state=True)
+    free_s, free_u = FreeRun(run.pblstm, sequences, k)
+    recorded = episodes[k]
+    time_axis = recorded.time[1:]
+    u_one, u_loop, u_free = (run.command_normalizer.Denormalize(x) for x in (one_step_u, loop_u, free_u))
+    s_one, s_loop, s_free = (run.state_normalizer.Denormalize(x) for x in (one_step_s, loop_s, free_s))
+    spread = recorded.q_command[:, : len(JOINT_NAMES) - len(HAND_JOINT_NAMES)].std(axis=0)
+    body = [int(i) for i in np.argsort(spread)[::-1][:3]]
+    finger = JOINT_NAMES.index(HAND_JOINT_NAMES[0])
+    fz = run.autoencoder.config.latent_dim + 6 * SENSOR_NAMES.index("right_wrist") + 2
+    panels = [
+        (JOINT_NAMES[i], recorded.q_command[1:, i], (u_one[:, i], u_loop[:, i], u_free[:, i]), "rad")
+        for i in body + [finger]
+    ]
+    force = run.force_scale
+    predicted_fz = tuple(x[:, fz] * force for x in (s_one, s_loop, s_free))
+    panels.append(("right_wrist f_z", recorded.wrench[1:, 0, 2], predicted_fz, "N"))
+    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 2.0 * len(panels)), sharex=True)
+    for ax, (title, actual, (one, loop, free), unit) in zip(axes, panels, strict=True):
+        ax.plot(time_axis, actual, "k", label="recorded")
+        ax.plot(time_axis, one, "C0--", label="one step (s, u recorded)")
+        ax.plot(time_axis, loop, "C2", label="u fed back, s recorded (as the policy runs)")
+        ax.plot(time_axis, free, "C1", label="free run (s, u fed back)")
+        ax.set_ylabel(f"{title} ({unit})", fontsize=8)
+    axes[0].legend(fontsize=7, loc="best")
+    axes[-1].set_xlabel("time (s)")
+    fig.suptitle(f"{run.demos[k]}: PB-LSTM predictions, p = {np.round(run.pblstm.pb[k].detach().numpy(), 3)}")
+    fig.tight_layout()
+    fig.savefig(out_dir / "open_loop.png", dpi=100)
+    plt.close(fig)
+    written.append("open_loop.png")
+
+    pb = run.pblstm.pb.detach().numpy()
+    labels = [json.dumps(style, sort_keys=True) for style in run.styles]
+    fig, ax = plt.subplots(figsize=(5, 4))
+    for i, label in enumerate(sorted(set(labels))):
+        rows = [k for k, lab in enumerate(labels) if lab == label]
+        ax.scatter(pb[rows, 0], pb[rows, 1], color=f"C{i}", label=label[:60])
+    ax.set(title="parametric bias per demonstration", xlabel="p1", ylabel="p2")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out_dir / "pb.png", dpi=100)
+    plt.close(fig)
+    written.append("pb.png")
+    return written

@@ -1,0 +1,159 @@
+import numpy as np
+import pytest
+import torch
+from torch import nn
+from wbil.learning.checkpoint import LoadRun, Run, SaveRun
+from wbil.learning.config import AutoEncoderConfig, PBLSTMConfig
+from wbil.learning.models import (
+    PBLSTM,
+    AutoEncoder,
+    CheckLayerStructure,
+    ImagesToTensor,
+    LayerStructure,
+    Normalizer,
+    WrenchFeatures,
+)
+
+
+@pytest.fixture(autouse=True)
+def _seed():
+    torch.manual_seed(0)
+
+
+def test_autoencoder_shapes_and_ranges():
+    model = AutoEncoder()
+    images = ImagesToTensor(np.random.default_rng(0).integers(0, 256, (5, 96, 128, 4), dtype=np.uint8))
+    assert images.shape == (5, 3, 96, 128) and 0.0 <= images.min() and images.max() <= 1.0
+    reconstruction, latent = model(images)
+    assert latent.shape == (5, 12) and torch.all(latent.abs() < 1.0)
+    assert reconstruction.shape == (5, 3, 96, 128)
+    assert torch.all((reconstruction > 0.0) & (reconstruction < 1.0))
+    # Small enough for CPU training.
+    assert sum(p.numel() for p in model.parameters()) < 400_000
+    with pytest.raises(ValueError, match="divisible"):
+        AutoEncoder(AutoEncoderConfig(image_height=100))
+
+
+def test_pblstm_shapes_and_step_matches_sequence():
+    config = PBLSTMConfig(num_demos=3)
+    model = PBLSTM(config)
+    s, u = torch.randn(2, 7, 36), torch.randn(2, 7, 45)
+    pb = model.pb[torch.tensor([0, 2])]
+    predicted_s, predicted_u, (h, c) = model(s, u, pb)
+    assert predicted_s.shape == (2, 7, 36) and predicted_u.shape == (2, 7, 45)
+    assert h.shape == c.shape == (2, 2, 128)
+    assert model.pb.shape == (3, 2) and torch.all(model.pb == 0.0)
+    # Stepping one sample at a time with (h, c) carried gives the same predictions.
+    with torch.no_grad():
+        hidden = None
+        for t in range(7):
+            step_s, step_u, hidden = model.Step(s[1, t], u[1, t], model.pb[2], hidden)
+            torch.testing.assert_close(step_s, predicted_s[1, t], atol=1e-5, rtol=1e-5)
+            torch.testing.assert_close(step_u, predicted_u[1, t], atol=1e-5, rtol=1e-5)
+
+
+def test_layer_structure_is_the_papers():
+    model = PBLSTM(PBLSTMConfig())
+    assert LayerStructure(model) == ["Linear+Tanh"] * 4 + ["LSTM", "LSTM"] + ["Linear+Tanh"] * 3 + ["Linear"]
+    assert len(LayerStructure(model)) == 10
+    CheckLayerStructure(model)
+    assert sum(isinstance(m, nn.Linear) for m in model.modules()) == 8
+    assert sum(isinstance(m, nn.Tanh) for m in model.modules()) == 7
+    assert isinstance(model.lstm, nn.LSTM) and model.lstm.num_layers == 2
+    # The first FC layer sees concat(s, u, p).
+    assert model.input_layers[0].in_features == 36 + 45 + 2
+    assert model.output_layers[-1].out_features == 36 + 45
+    model.output_layers.append(nn.Tanh())
+    with pytest.raises(ValueError, match="differ"):
+        CheckLayerStructure(model)
+    with pytest.raises(ValueError, match="4 input FC"):
+        PBLSTM(PBLSTMConfig(input_widths=[64, 64, 64]))
+
+
+def test_gradients_reach_every_parameter_including_pb():
+    model = PBLSTM(PBLSTMConfig(num_demos=4))
+    with torch.no_grad():
+        model.pb.normal_(0.0, 0.3)
+    s, u = torch.randn(4, 6, 36), torch.randn(4, 6, 45)
+    predicted_s, predicted_u, _ = model(s[:, :-1], u[:, :-1], model.pb[torch.arange(4)])
+    loss = ((predicted_s - s[:, 1:]) ** 2).mean() + ((predicted_u - u[:, 1:]) ** 2).mean()
+    loss.backward()
+    for name, parameter in model.named_parameters():
+        assert parameter.grad is not None, name
+        assert torch.count_nonzero(parameter.grad) > 0, name
+    assert torch.all(model.pb.grad.abs().sum(dim=1) > 0), "every demonstration's PB row gets a gradient"
+
+
+def test_pb_gradient_matches_finite_differences():
+    model = PBLSTM(PBLSTMConfig(num_demos=2, input_widths=[16] * 4, lstm_hidden=16, output_widths=[16] * 3)).double()
+    with torch.no_grad():
+        model.pb.normal_(0.0, 0.5)
+    s, u = torch.randn(2, 5, 36, dtype=torch.float64), torch.randn(2, 5, 45, dtype=torch.float64)
+
+    def Loss():
+        predicted_s, predicted_u, _ = model(s[:, :-1], u[:, :-1], model.pb[torch.arange(2)])
+        return ((predicted_s - s[:, 1:]) ** 2).mean() + ((predicted_u - u[:, 1:]) ** 2).mean()
+
+    (gradient,) = torch.autograd.grad(Loss(), model.pb)
+    numeric = torch.zeros_like(gradient)
+    with torch.no_grad():
+        for index in np.ndindex(*model.pb.shape):
+            model.pb[index] += 1e-6
+            plus = Loss()
+            model.pb[index] -= 2e-6
+            minus = Loss()
+            model.pb[index] += 1e-6
+            numeric[index] = (plus - minus) / 2e-6
+    torch.testing.assert_close(gradient, numeric, atol=1e-8, rtol=1e-5)
+
+
+def test_normalizer_floors_constant_dimensions():
+    rng = np.random.default_rng(0)
+    samples = np.stack([rng.normal(3.0, 2.0, 1000), np.full(1000, 0.7), rng.normal(0.0, 1e-4, 1000)], axis=1)
+    normalizer = Normalizer.Fit(samples, std_floor=1e-2)
+    np.testing.assert_allclose(normalizer.mean, [3.0, 0.7, 0.0], atol=0.2)
+    np.testing.assert_allclose(normalizer.std[1:], [1e-2, 1e-2])
+    assert normalizer.std[0] == pytest.approx(2.0, rel=0.1)
+    z = normalizer.Normalize(samples)
+    assert np.all(np.isfinite(z)) and np.abs(z[:, 1]).max() < 1e-4
+    np.testing.assert_allclose(normalizer.Denormalize(z), samples, atol=1e-5)
+    z_torch = normalizer.Normalize(torch.tensor(samples[:3], dtype=torch.float32))
+    torch.testing.assert_close(z_torch, torch.tensor(z[:3]))
+    back = Normalizer.FromDict(normalizer.ToDict())
+    np.testing.assert_array_equal(back.mean, normalizer.mean)
+
+
+def test_wrench_features():
+    wrench = np.zeros((2, 4, 6), np.float32)
+    wrench[:, 2] = [10.0, 0.0, 600.0, 1.0, 0.0, 5.0]
+    features = WrenchFeatures(wrench, force_scale=100.0, torque_scale=10.0)
+    assert features.shape == (2, 24)
+    np.testing.assert_allclose(features[0, 12:18], [0.1, 0.0, 6.0, 0.1, 0.0, 0.5])
+    np.testing.assert_allclose(WrenchFeatures(torch.tensor(wrench), 100.0, 10.0).numpy(), features)
+
+
+def test_checkpoint_round_trip_is_exact(tmp_path):
+    autoencoder = AutoEncoder()
+    pblstm = PBLSTM(PBLSTMConfig(num_demos=3))
+    with torch.no_grad():
+        pblstm.pb.normal_()
+    rng = np.random.default_rng(1)
+    state = Normalizer(rng.normal(size=36).astype(np.float32), rng.uniform(0.5, 2, 36).astype(np.float32))
+    command = Normalizer(rng.normal(size=45).astype(np.float32), rng.uniform(0.5, 2, 45).astype(np.float32))
+    run = Run(autoencoder, pblstm, state, command, 100.0, 10.0, demos=["a", "b", "c"], styles=[{"speed": 1}, {}, {}])
+    SaveRun(tmp_path, run)
+    loaded = LoadRun(tmp_path)
+    images = ImagesToTensor(rng.integers(0, 256, (2, 96, 128, 3), dtype=np.uint8))
+    s, u = torch.randn(3, 4, 36), torch.randn(3, 4, 45)
+    with torch.no_grad():
+        autoencoder.eval()
+        assert torch.equal(autoencoder(images)[0], loaded.autoencoder(images)[0])
+        for a, b in zip(pblstm(s, u, pblstm.pb), loaded.pblstm(s, u, loaded.pblstm.pb), strict=True):
+            if isinstance(a, tuple):
+                assert all(torch.equal(x, y) for x, y in zip(a, b, strict=True))
+            else:
+                assert torch.equal(a, b)
+    assert torch.equal(loaded.pblstm.pb, pblstm.pb)
+    np.testing.assert_array_equal(loaded.state_normalizer.std, state.std)
+    assert loaded.demos == ["a", "b", "c"] and loaded.styles[0] == {"speed": 1}
+    assert loaded.pblstm.config == pblstm.config

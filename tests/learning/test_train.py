@@ -1,0 +1,135 @@
+import json
+import time
+
+import numpy as np
+import pytest
+import torch
+from wbil.learning.config import (
+    AUTOENCODER_FILE,
+    PBLSTM_FILE,
+    SUMMARY_FILE,
+    AutoEncoderConfig,
+    PBLSTMConfig,
+    TrainConfig,
+)
+from wbil.learning.episodes import WriteEpisode
+from wbil.learning.models import Normalizer
+from wbil.learning.synthetic import MakeSyntheticEpisode
+from wbil.learning.train import MakeSequences, TeacherForcedMse, Train, TrainPBLSTM
+
+SMALL = PBLSTMConfig(input_widths=[32] * 4, lstm_hidden=32, output_widths=[32] * 3)
+
+
+def _StyleDemos(count_per_style=4, length=60, seed=0):
+    """Demos whose dynamics differ by a style parameter (the oscillation frequency): every
+    demo starts at the same (s, u), so only p can tell the network which way it goes."""
+    rng = np.random.default_rng(seed)
+    states, commands, styles = [], [], []
+    for style, omega in enumerate((0.12, 0.3)):
+        for _ in range(count_per_style):
+            t = np.arange(length)
+            amplitude = rng.uniform(0.9, 1.1)
+            phase = omega * t
+            commands.append(
+                np.stack([amplitude * np.sin(phase + k * 0.4) for k in range(6)], axis=1).astype(np.float32)
+            )
+            states.append(np.stack([np.cos(phase + k) for k in range(4)], axis=1).astype(np.float32))
+            styles.append(style)
+    return states, commands, np.array(styles)
+
+
+def test_pb_learns_the_demonstrators_style():
+    # One thread: the net is small, and a second OpenMP thread spins badly when the machine is busy.
+    torch.set_num_threads(1)
+    states, commands, styles = _StyleDemos()
+    state_normalizer = Normalizer.Fit(np.concatenate(states), 1e-2)
+    command_normalizer = Normalizer.Fit(np.concatenate(commands), 1e-2)
+    sequences = MakeSequences(states, commands, state_normalizer, command_normalizer)
+    config = TrainConfig(pblstm=SMALL, epochs=250, lr=3e-3, pb_lr=3e-2, batch=8, seq_length=30, input_noise=0.0)
+    start = time.monotonic()
+    model, history = TrainPBLSTM(sequences, config, progress=False)
+    assert time.monotonic() - start < 30.0
+    assert history["loss"][-1] < 0.2 * history["loss"][0]
+    pb = model.pb.detach().numpy()
+    assert np.all(np.linalg.norm(pb, axis=1) > 0.05), "every PB moved away from its initial 0"
+    a, b = pb[styles == 0], pb[styles == 1]
+    direction = b.mean(axis=0) - a.mean(axis=0)
+    direction /= np.linalg.norm(direction)
+    projection_a, projection_b = a @ direction, b @ direction
+    # The two styles' PBs lie apart: a clear gap along the line through their means.
+    gap = projection_b.min() - projection_a.max()
+    spread = max(np.ptp(projection_a), np.ptp(projection_b))
+    assert gap > 0.0 and gap > 0.5 * spread, (pb, styles)
+    # The PB is used: swapping the PB rows of the two styles ruins the predictions.
+    trained = TeacherForcedMse(model, sequences)
+    with torch.no_grad():
+        model.pb.copy_(torch.from_numpy(pb[np.r_[4:8, 0:4]]))
+    assert TeacherForcedMse(model, sequences) > 2.0 * trained
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """A complete Train run on four short synthetic episodes (two styles)."""
+    data = tmp_path_factory.mktemp("episodes")
+    for k in range(4):
+        style = {"speed": 3.0, "amplitude": 0.8} if k % 2 else {"speed": 4.0, "amplitude": 1.2}
+        WriteEpisode(data, MakeSyntheticEpisode(length=30, seed=k, style=style))
+    WriteEpisode(data, MakeSyntheticEpisode(length=20, seed=9, success=False))  # not trained on
+    out = tmp_path_factory.mktemp("run")
+    config = TrainConfig(
+        autoencoder=AutoEncoderConfig(channels=[8, 16, 16, 16]),
+        autoencoder_epochs=2,
+        autoencoder_frames_per_epoch=0,
+        pblstm=SMALL,
+        epochs=20,
+        batch=4,
+        seq_length=10,
+        time_budget_s=60.0,
+        num_threads=1,
+    )
+    start = time.monotonic()
+    summary = Train(data, out, config, progress=False)
+    return data, out, summary, time.monotonic() - start
+
+
+def test_train_writes_the_run_folder(tiny_run):
+    data, out, summary, seconds = tiny_run
+    assert seconds < 40.0
+    figures = ("loss_curves.png", "reconstructions.png", "open_loop.png", "pb.png")
+    for name in (AUTOENCODER_FILE, PBLSTM_FILE, SUMMARY_FILE, *figures):
+        assert (out / name).is_file(), name
+        if name.endswith(".png"):
+            assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert json.loads((out / SUMMARY_FILE).read_text()) == json.loads(json.dumps(summary))
+    assert summary["num_episodes"] == 4 and summary["num_frames"] == 120
+    assert len(summary["pb"]) == 4 and all(len(p) == 2 for p in summary["pb"].values())
+    assert summary["autoencoder"]["epochs"] == 2 and len(summary["autoencoder"]["train_loss"]) == 2
+    assert summary["pblstm"]["epochs"] == 20
+    assert summary["pblstm"]["loss"][-1] < summary["pblstm"]["loss"][0]
+    assert summary["pblstm"]["layers"] == ["Linear+Tanh"] * 4 + ["LSTM"] * 2 + ["Linear+Tanh"] * 3 + ["Linear"]
+    assert set(summary["timings"]) >= {"load_s", "autoencoder_s", "encode_s", "pblstm_s", "total_s"}
+
+
+def test_train_stops_at_its_time_budget(tmp_path, tiny_run):
+    data = tiny_run[0]
+    config = TrainConfig(
+        autoencoder=AutoEncoderConfig(channels=[8, 8, 8, 8]),
+        autoencoder_epochs=1000,
+        autoencoder_frames_per_epoch=0,
+        pblstm=SMALL,
+        epochs=100000,
+        time_budget_s=6.0,
+        reserve_s=2.0,
+        figures=False,
+        num_threads=1,
+    )
+    start = time.monotonic()
+    summary = Train(data, tmp_path, config, progress=False)
+    assert time.monotonic() - start < 12.0
+    assert summary["autoencoder"]["epochs"] < 1000 and summary["pblstm"]["epochs"] < 100000
+
+
+def test_train_needs_successful_episodes(tmp_path):
+    WriteEpisode(tmp_path / "data", MakeSyntheticEpisode(length=5, seed=0, success=False))
+    with pytest.raises(ValueError, match="no successful episodes"):
+        Train(tmp_path / "data", tmp_path / "run", TrainConfig(), progress=False)
