@@ -4,7 +4,12 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
+
+# Before torch loads: on a shared 2-core machine torch's OpenMP threads otherwise spin on
+# barriers and training runs several times slower (docs/learning.md).
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import typer
 from wbil.diagrams.scenario import BuiltinScenarioNames, LoadScenario, ScenarioError
