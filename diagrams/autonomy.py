@@ -61,10 +61,13 @@ def MakeAutonomyDiagram(
     baseline: str | None = None,
     data_dir: str | None = None,
     policy_config=None,
+    record: bool = False,
 ) -> tuple[Diagram, AutonomyInfo]:
     """The autonomy diagram (named "autonomy"): the LearnedPolicy of training run ``run``
     (or, with ``baseline="replay"``, the mean demonstration of ``data_dir`` played open loop)
-    through the FootStepCommander and WholeBodyController to the station."""
+    through the FootStepCommander and WholeBodyController to the station. With ``record``
+    an EpisodeRecorder records the whole run (``info.extra["recorder"]``), in the format
+    of the demonstrations, for comparison plots (learning/figures.py)."""
     seed = scenario.seed if seed is None else int(seed)
     builder = DiagramBuilder()
     station, info = MakeStation(scenario, meshcat=meshcat, seed=seed)
@@ -103,10 +106,31 @@ def MakeAutonomyDiagram(
         builder.Connect(station.GetOutputPort("q_measured"), learned.GetInputPort("q_measured"))
         command_port = learned.GetOutputPort("q_command")
         controller = "policy"
-    AddBalanceController(builder, station, info, scenario, command_port)
+    fsc, _ = AddBalanceController(builder, station, info, scenario, command_port)
+    extra = {}
+    if record:
+        from pydrake.common.value import AbstractValue
+        from pydrake.systems.primitives import ConstantValueSource
+        from wbil.diagrams.collect import AddEpisodeRecorder
+        from wbil.learning.episodes import EpisodeMetadata
+        from wbil.systems.messages import TablisCommand
+
+        always = builder.AddNamedSystem(
+            "record_always", ConstantValueSource(AbstractValue.Make(TablisCommand(recording=True, record_count=1)))
+        )
+        parts = {
+            "station": station,
+            "foot_step_commander": fsc,
+            "tablis_interface": always,
+            "command": command_port,
+        }
+        metadata = EpisodeMetadata(task=scenario.task, scenario=scenario.name, seed=seed, operator=controller)
+        extra["recorder"] = AddEpisodeRecorder(builder, parts, metadata)
     diagram = builder.Build()
     diagram.set_name("autonomy")
-    return diagram, AutonomyInfo(station=info, task=scenario.task, seed=seed, controller=controller, policy=policy)
+    return diagram, AutonomyInfo(
+        station=info, task=scenario.task, seed=seed, controller=controller, policy=policy, extra=extra
+    )
 
 
 class _PolicyRecorder:
@@ -137,6 +161,7 @@ def RunAutonomy(
     baseline: str | None = None,
     data_dir: str | None = None,
     policy_config=None,
+    record_dir: str | None = None,
 ) -> dict:
     """One autonomous run of ``scenario.task`` on the layout of ``seed``, judged by the task's
     success test; ``duration`` defaults to the scenario's ``duration_s``."""
@@ -144,7 +169,14 @@ def RunAutonomy(
     from wbil.diagrams.tasks import Percentiles, RunTask
 
     diagram, auto = MakeAutonomyDiagram(
-        scenario, run, seed=seed, meshcat=meshcat, baseline=baseline, data_dir=data_dir, policy_config=policy_config
+        scenario,
+        run,
+        seed=seed,
+        meshcat=meshcat,
+        baseline=baseline,
+        data_dir=data_dir,
+        policy_config=policy_config,
+        record=record_dir is not None,
     )
     duration = scenario.duration_s if duration is None else float(duration)
     samplers = [_PolicyRecorder(diagram)] if auto.controller == "policy" else []
@@ -158,4 +190,9 @@ def RunAutonomy(
         status = samplers[0].status
         result["policy_held_count"] = int(status.held_count) if status is not None else 0
         result["pb"] = [float(v) for v in status.pb] if status is not None else []
+    if record_dir is not None:
+        from wbil.diagrams.collect import _JsonSafe
+
+        outcome = {"success": result["success"], "fell": result["fell"], "metrics": _JsonSafe(result["metrics"])}
+        result["episodes"] = [str(p) for p in auto.extra["recorder"].Finish(record_dir, outcome)]
     return result

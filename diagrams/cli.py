@@ -249,10 +249,12 @@ def train(
 def _EvalWorker(job):
     from wbil.diagrams.autonomy import RunAutonomy
 
-    task, seed, run, baseline, data_dir, duration = job
+    task, seed, run, baseline, data_dir, duration, record_dir = job
     try:
         scenario = LoadScenario(task)
-        result = RunAutonomy(scenario, run, seed=seed, duration=duration, baseline=baseline, data_dir=data_dir)
+        result = RunAutonomy(
+            scenario, run, seed=seed, duration=duration, baseline=baseline, data_dir=data_dir, record_dir=record_dir
+        )
     except Exception as error:  # one failed run is reported, the evaluation goes on
         return {"seed": seed, "success": False, "fell": False, "error": f"{type(error).__name__}: {error}"}
     return result
@@ -269,6 +271,7 @@ def evaluate(
     duration: float | None = typer.Option(None, help="simulated seconds per run (default: the scenario's)"),
     workers: int = typer.Option(1, help="parallel worker processes"),
     ray_address: str | None = typer.Option(None, help="run on a Ray cluster instead (needs the ray extra)"),
+    record: str | None = typer.Option(None, help="record every run as an episode into this folder (for figures)"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object with the results"),
 ):
     """Run the learned policy (or the replay baseline) on unseen seeded layouts; report the success rate."""
@@ -294,7 +297,9 @@ def evaluate(
     from wbil.diagrams.collect import RunSeeds
 
     duration = duration if duration is not None else (loaded.teleop.autonomy_duration_s or loaded.duration_s)
-    jobs = [(task, seed + k, policy, baseline, data, duration) for k in range(episodes)]
+    if record is not None and not loaded.camera.enabled:
+        _Fail("--record needs the head camera (camera.enabled: true)")
+    jobs = [(task, seed + k, policy, baseline, data, duration, record) for k in range(episodes)]
     runs = sorted(RunSeeds(_EvalWorker, jobs, workers, not as_json, ray_address), key=lambda r: r["seed"])
     successes = sum(bool(r["success"]) for r in runs)
     result = {
@@ -318,6 +323,22 @@ def evaluate(
     if not as_json:
         result = {k: v for k, v in result.items() if k != "runs"}
     _PrintResult(result, as_json)
+
+
+@app.command()
+def figures(
+    demos: str = typer.Option(..., help="teleoperated episodes (wbil collect --out)"),
+    rollouts: str = typer.Option(..., help="autonomous episodes (wbil eval --record)"),
+    out: str = typer.Option("teleop_vs_learned.png", help="the figure (PNG)"),
+):
+    """The paper's comparison: finger angles and hand wrench z, teleoperated vs learned, aligned at task start."""
+    from wbil.learning.figures import PlotTeleopVsLearned
+
+    try:
+        path = PlotTeleopVsLearned(demos, rollouts, out)
+    except ValueError as e:
+        _Fail(str(e))
+    typer.echo(str(path))
 
 
 @app.command()

@@ -23,7 +23,9 @@ from wbil.diagrams.scenario import LoadScenario
 
 
 def AddEpisodeRecorder(builder, parts, metadata, period: float = 0.1):
-    """An EpisodeRecorder wired to the teleop diagram's ``parts`` (MakeTeleopDiagram ``extend``)."""
+    """An EpisodeRecorder wired to the teleop diagram's ``parts`` (MakeTeleopDiagram ``extend``;
+    ``parts["command"]``, if given, is the recorded joint command port instead of the HFPG's,
+    and ``parts["tablis_interface"]`` may be any system whose output is a TablisCommand)."""
     from wbil.systems.episode_recorder import EpisodeRecorder, EpisodeRecorderParams
 
     station = parts["station"]
@@ -35,9 +37,12 @@ def AddEpisodeRecorder(builder, parts, metadata, period: float = 0.1):
         name = f"{sensor}_wrench_measured"
         builder.Connect(station.GetOutputPort(name), recorder.GetInputPort(name))
     builder.Connect(station.GetOutputPort("q_measured"), recorder.GetInputPort("q_measured"))
-    builder.Connect(parts["high_freq_pose_generator"].GetOutputPort("q_command"), recorder.GetInputPort("q_command"))
+    command = parts.get("command") or parts["high_freq_pose_generator"].GetOutputPort("q_command")
+    builder.Connect(command, recorder.GetInputPort("q_command"))
     builder.Connect(parts["foot_step_commander"].GetOutputPort("contact_mode"), recorder.GetInputPort("contact_mode"))
-    builder.Connect(parts["tablis_interface"].GetOutputPort("tablis_command"), recorder.GetInputPort("tablis_command"))
+    interface = parts["tablis_interface"]
+    record_port = interface.GetOutputPort("tablis_command") if interface.HasOutputPort("tablis_command") else None
+    builder.Connect(record_port or interface.get_output_port(), recorder.GetInputPort("tablis_command"))
     return recorder
 
 

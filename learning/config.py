@@ -103,6 +103,15 @@ class TrainConfig:
 
     # Skip unreadable episode files instead of failing.
     skip_invalid_episodes: bool = False
+    # Drop each demonstration's idle lead-in (the frames before its joint command first
+    # moves by idle_threshold rad, keeping idle_keep of them). While the robot stands
+    # still, image and wrenches are constant and nothing tells the network when the
+    # operator will start; trained on the lead-in it learns to wait, and in closed loop
+    # (where its own output is fed back) it then waits for ever. Run time starts the
+    # policy at rest, as the trimmed demonstrations start.
+    trim_idle_start: bool = True
+    idle_threshold: float = 0.01
+    idle_keep: int = 1
     # Write the figures (loss_curves.png, reconstructions.png, open_loop.png).
     figures: bool = True
 

@@ -17,6 +17,7 @@ the figures ``loss_curves.png``, ``reconstructions.png``, ``open_loop.png`` and
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -65,17 +66,30 @@ def _Deadline(seconds: float | None) -> float:
     return math.inf if seconds is None else time.monotonic() + seconds
 
 
+def TrimIdleStart(episode: Episode, config: TrainConfig) -> Episode:
+    """The episode from ``idle_keep`` frames before its joint command first moves (TrainConfig)."""
+    moved = np.max(np.abs(episode.q_command - episode.q_command[0]), axis=1) > config.idle_threshold
+    if not moved.any():
+        return episode
+    start = max(int(np.argmax(moved)) - config.idle_keep, 0)
+    if start == 0 or len(episode.time) - start < 2:
+        return episode
+    arrays = ("time", "image", "wrench", "q_measured", "q_command", "contact_mode")
+    return dataclasses.replace(episode, **{name: getattr(episode, name)[start:] for name in arrays})
+
+
 def LoadTrainingEpisodes(data_dir: str | os.PathLike, config: TrainConfig) -> tuple[list[Episode], list[str]]:
     """The successful episodes of ``data_dir`` and their file names."""
     paths = ListEpisodes(data_dir, successful_only=True, strict=not config.skip_invalid_episodes)
     episodes, names = [], []
     for path in paths:
         try:
-            episodes.append(LoadEpisode(path))
+            episode = LoadEpisode(path)
         except EpisodeError:
             if not config.skip_invalid_episodes:
                 raise
             continue
+        episodes.append(TrimIdleStart(episode, config) if config.trim_idle_start else episode)
         names.append(path.name)
     if not episodes:
         raise ValueError(f"no successful episodes in {data_dir}")
