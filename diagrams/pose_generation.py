@@ -52,6 +52,13 @@ def AddPoseGeneration(
     opg_params = OptPoseGeneratorParams(
         period=1.0 / config.opg_rate_hz, backend=config.opg_backend, nlp_solver=config.opg_nlp_solver
     )
+    # The task's OPG settings (scenario controller.opg_*).
+    if config.opg_com_weight is not None:
+        opg_params.com_weight = float(config.opg_com_weight)
+    opg_params.joint_limit_overrides = {
+        **opg_params.joint_limit_overrides,
+        **{name: [float(lo), float(hi)] for name, (lo, hi) in config.opg_joint_limits.items()},
+    }
     opg = builder.AddNamedSystem("opt_pose_generator", OptPoseGenerator(opg_params, q_initial, X_WPelvis))
     hfpg = builder.AddNamedSystem(
         "high_freq_pose_generator",

@@ -122,6 +122,12 @@ class ControllerConfig:
     # OPG backend: "sqp" (real time) or "nlp"; the NLP solver: "snopt" or "ipopt".
     opg_backend: str = "sqp"
     opg_nlp_solver: str = "snopt"
+    # Task-specific OPG settings (the paper tunes the OPG's weights per task): the COM
+    # task's weight (1/m, OptPoseGeneratorParams.com_weight; unset: the OPG's default),
+    # and joint ranges (rad, [lower, upper] by joint name) that replace or add to the
+    # OPG's joint_limit_overrides (e.g. the knees of the box lift, kept out of the stand).
+    opg_com_weight: float | None = None
+    opg_joint_limits: dict[str, list[float]] = field(default_factory=dict)
 
 
 @dataclass
@@ -266,6 +272,15 @@ def _Validate(scenario: Scenario, source: str):
         fail("controller.opg_backend", f"'{controller.opg_backend}' is not one of ['sqp', 'nlp']")
     if controller.opg_nlp_solver not in ("snopt", "ipopt"):
         fail("controller.opg_nlp_solver", f"'{controller.opg_nlp_solver}' is not one of ['snopt', 'ipopt']")
+    if controller.opg_com_weight is not None and not controller.opg_com_weight > 0:
+        fail("controller.opg_com_weight", "must be positive")
+    from wbil.models.jaxon import JOINT_NAMES
+
+    for name, limits in controller.opg_joint_limits.items():
+        if name not in JOINT_NAMES:
+            fail(f"controller.opg_joint_limits.{name}", "unknown joint")
+        if len(limits) != 2 or not limits[0] < limits[1]:
+            fail(f"controller.opg_joint_limits.{name}", "needs [lower, upper] with lower < upper (rad)")
     for rate in ("rate_hz", "wbc_rate_hz", "foot_step_rate_hz", "target_rate_hz", "opg_rate_hz", "hfpg_rate_hz"):
         if not getattr(controller, rate) > 0:
             fail(f"controller.{rate}", "must be positive")

@@ -168,49 +168,76 @@ def TrashCanDemonstration(layout: TaskLayout, style: DemonstratorStyle) -> Scrip
     return plan.Operator()
 
 
-# Hook posture of the locked hand (models/jaxon): the locked index and middle fingers lie
-# along the hand frame's +x, from x = -0.01 to +0.07 m, 0.034 m above the frame origin;
-# the palm's front face is about 0.025 m along +x.
+# Hook posture of the locked hand (models/jaxon; index and middle at 90 deg): the fingers
+# lie along the hand frame's +x, from x = -0.01 to 0.07 m, their axes 0.034 m above the frame
+# origin (capsules of radius 0.011 m, at y = +-0.022); the palm's front face is at
+# x = 0.025 m. The bar rests on the fingers at the hook point, between palm and tips.
 FINGER_HEIGHT = 0.034
 FINGER_REACH = 0.07
 PALM_FRONT = 0.025
+FINGER_RADIUS = 0.011
+HOOK_POINT = np.array([0.045, 0.0, FINGER_HEIGHT])
+# The box's handle bars (models/objects/box.sdf, box frame): along x at y = +-0.2375,
+# z = 0.10, radius 0.0125 m.
+HANDLE_Y = 0.2375
+HANDLE_Z = 0.10
+BAR_RADIUS = 0.0125
+# The operator's path of the hook point relative to its bar (m): the approach stays this
+# far out from the bar (the finger tips, 0.025 m further in than the hook point, clear the
+# bar by 6 cm) and above it; the fingers go in this far below the bar's axis (1.2 cm
+# under the bar); the lift raises the hook point this far above the bar's axis (the
+# box rises about 15 cm).
+BOX_APPROACH_OUT = 0.10
+BOX_APPROACH_ABOVE = 0.06
+BOX_INSERT_BELOW = 0.035
+BOX_LIFT = 0.13
 
 
 def BoxLiftDemonstration(layout: TaskLayout, style: DemonstratorStyle) -> ScriptedOperator:
-    """Lock the fingers (Rb-4, Lb-4), bring both hands beside the handles with the hooks
-    pointing at the box, lower them below the bars (the OPG bends the knees), move in
-    under the bars, lift the box 16 cm and hold it, watching the hands (visual servo)."""
+    """Lock the fingers (Rb-4, Lb-4) and turn the hands so that the hooks point at the box
+    (the palms face the handles from outside, fingers level); bring each hook point
+    outside and above its handle bar, lower it below the bar (the OPG bends the knees:
+    the scenario's task settings keep the knees clear of the stand and the COM over the
+    feet), wait for the robot to settle, move in under the bar, raise the hooks slowly to
+    the bar until the weight comes on (the paper: slowly where the hand force changes
+    most), lift the box vertically and hold it. From the reach on, the operator watches
+    the hands and corrects what they command (VisualServo): the balance controller moves
+    the base away from the plan (most when it leans back against the load), and the
+    hands with it."""
     X_WBox = layout.objects["box"]
     R_WBox = X_WBox.rotation()
     hands = {}
     for name, side in (("left_hand", 1.0), ("right_hand", -1.0)):
-        bar = X_WBox @ np.array([0.0, side * 0.2375, 0.10])
+        bar = X_WBox @ np.array([0.0, side * HANDLE_Y, HANDLE_Z])
         outward = side * R_WBox.matrix()[:, 1]  # from the box toward this handle
-        # Fingers (+x of the hand) point back at the box, the hand's -z (its tip) down.
+        # The hand's +x (the fingers) points back at the box, its z up the arm.
         R_hook = R_WBox @ RotationMatrix.MakeZRotation(-side * np.pi / 2)
         hands[name] = (bar, outward, R_hook)
     plan = _Plan(layout, style)
     p0 = {name: layout.X_WEndEffector[name].translation() for name in hands}
-    below = 0.0125 + 0.012 + 0.006 + 0.5 * style.depth_extra  # bar radius, finger radius, clearance
 
     def At(name, out, dz):
-        bar, outward, _ = hands[name]
-        return bar + out * outward + np.array([0.0, 0.0, dz]) - p0[name]
+        """The displacement that puts the hook point ``out`` outward of and ``dz`` above the bar's axis."""
+        bar, outward, R_hook = hands[name]
+        p_hook = bar + out * outward + np.array([0.0, 0.0, dz])
+        return p_hook - R_hook @ HOOK_POINT - p0[name]
 
+    below = BOX_INSERT_BELOW + 0.5 * style.depth_extra
+    touch = BAR_RADIUS + FINGER_RADIUS
     plan.Wait(0.5)
     plan.Press(*RECORD)
     plan.Press("Rb-4", "Lb-4")
     for name, (_, _, R_hook) in hands.items():
         plan.Turn(name, R_hook)
-    # Beside the handles, well clear of them, then down: the robot crouches here, away
-    # from the box, and the operator waits for it to settle before going in.
-    plan.Move(3.0, **{name: At(name, 0.20 + style.path_offset, 0.05 + style.lift_extra) for name in hands})
+    out, above = BOX_APPROACH_OUT + style.path_offset, BOX_APPROACH_ABOVE + style.lift_extra
+    plan.Move(3.0, **{n: At(n, out, above) for n in hands})
     plan.Servo(*hands, gain=2.0)
-    plan.Move(3.0, **{name: At(name, 0.20, -below - FINGER_HEIGHT) for name in hands})
+    plan.Move(3.0, **{n: At(n, BOX_APPROACH_OUT, -below) for n in hands})
     plan.Wait(2.0)
-    plan.Move(2.0, **{name: At(name, PALM_FRONT + 0.022, -below - FINGER_HEIGHT) for name in hands})
-    plan.Wait(1.0)
-    plan.Move(3.0, **{name: At(name, PALM_FRONT + 0.022, 0.13 - FINGER_HEIGHT) for name in hands})
+    plan.Move(2.0, **{n: At(n, 0.0, -below) for n in hands})
+    plan.Pause()
+    plan.Move(1.0, **{n: At(n, 0.0, -touch) for n in hands})
+    plan.Move(4.0, **{n: At(n, 0.0, BOX_LIFT) for n in hands})
     plan.Wait(3.0)
     plan.Press(*RECORD)
     plan.Wait(0.5)

@@ -128,8 +128,11 @@ class WholeBodyControllerParams:
     # Low-pass time constant of the hand force estimate (s) and the limit of the COM overwrite (m).
     hand_force_time_constant: float = 1.0
     hand_force_deadband: float = 15.0
-    # Time constant (s) of the hand force estimate used by the feedforward torques.
-    hand_force_fast_time_constant: float = 0.02
+    # Time constant (s) of the hand force estimate used by the feedforward torques. The
+    # wrist sensors also read the inertial reaction of what the hands hold: fed forward
+    # through a 0.02 s filter, it drove a 7.5 Hz sideways shake of the lifted 16 kg box
+    # (ZMP hopping between the feet's outer edges); at 0.1 s it is gone.
+    hand_force_fast_time_constant: float = 0.1
     load_offset_limit: float = 0.12
     # Support changes.
     com_shift_time: float = 1.0

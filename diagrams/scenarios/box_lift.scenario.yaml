@@ -11,4 +11,16 @@ objects:
     xyz: [0.45, 0.0, 0.551]
     xyz_range: [0.03, 0.03, 0.0]
     yaw_range_deg: 5.0
+controller:
+  # The box lift's OPG settings (the paper tunes the OPG's weights per task). The hooks go
+  # 0.62 m above the floor, 0.45 m ahead: with the OPG's defaults its torque-minimizing
+  # posture crouches on the knees (pelvis 0.85 m, knees at 80 deg and 0.25 m forward: 4 cm
+  # into the stand's top and the box, whose front is 0.20-0.26 m ahead) with the COM at
+  # the toe end of its centre-of-pressure margin (7.5 cm ahead of the sole centres). With
+  # the knees at most 1.0 rad it bends at the hips and ankles instead (pelvis 0.90 m,
+  # knees 0.09-0.11 m forward, clear); with the COM weight at 30 / m the COM stays over
+  # the feet (1.5 cm ahead of the sole centres), as the paper's OPG keeps it, and the
+  # WBC moves it back for the load it measures at the wrists.
+  opg_com_weight: 30.0
+  opg_joint_limits: {RLEG_JOINT3: [0.25, 1.0], LLEG_JOINT3: [0.25, 1.0]}
 task: box_lift

@@ -29,3 +29,32 @@ def test_reach_down_then_stand_on_one_foot_through_the_pose_generators():
     # A regression bound: the goal is 2 cm RMS, not met yet (about 5-6 cm, see docs/opg.md).
     for hand, error in result["hand_error_rms_m"].items():
         assert error < 0.08, hand
+
+
+def test_a_scenario_sets_its_tasks_opg_weight_and_joint_ranges():
+    from pydrake.systems.framework import DiagramBuilder
+    from wbil.diagrams.pose_generation import AddPoseGeneration
+    from wbil.diagrams.scenario import LoadScenarioFromString
+    from wbil.diagrams.station import InitialJointPositions, MakeStation
+    from wbil.systems.opt_pose_generator import OptPoseGeneratorParams
+    from wbil.systems.scripted_operator import ReachAndStepScript, ScriptedOperator
+
+    def Opg(text):
+        scenario = LoadScenarioFromString(text + "\ncamera: {enabled: false}")
+        builder = DiagramBuilder()
+        station, info = MakeStation(scenario)
+        builder.AddSystem(station)
+        operator = builder.AddSystem(ScriptedOperator(ReachAndStepScript()))
+        pose = AddPoseGeneration(
+            builder, station, info, scenario, operator.GetOutputPort("operator_state"), InitialJointPositions(info)
+        )
+        return pose.opt_pose_generator.params
+
+    defaults = OptPoseGeneratorParams()
+    params = Opg("controller: {opg_com_weight: 30.0, opg_joint_limits: {RLEG_JOINT3: [0.25, 1.0]}}")
+    assert params.com_weight == 30.0
+    assert params.joint_limit_overrides["RLEG_JOINT3"] == [0.25, 1.0]
+    assert params.joint_limit_overrides["LLEG_JOINT3"] == defaults.joint_limit_overrides["LLEG_JOINT3"]
+    params = Opg("name: plain")
+    assert params.com_weight == defaults.com_weight
+    assert params.joint_limit_overrides == defaults.joint_limit_overrides

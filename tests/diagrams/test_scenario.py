@@ -48,3 +48,17 @@ def test_unknown_name_lists_builtins(tmp_path):
         LoadScenario("nope")
     with pytest.raises(ScenarioError, match="no such scenario file"):
         LoadScenario(str(tmp_path / "missing.yaml"))
+
+
+def test_controller_opg_settings_are_checked():
+    controller = LoadScenarioFromString(
+        "controller: {opg_com_weight: 30.0, opg_joint_limits: {RLEG_JOINT3: [0.25, 1.0]}}"
+    ).controller
+    assert controller.opg_com_weight == 30.0 and controller.opg_joint_limits == {"RLEG_JOINT3": [0.25, 1.0]}
+    assert LoadScenarioFromString("name: x").controller.opg_com_weight is None
+    with pytest.raises(ScenarioError, match=r"controller\.opg_com_weight"):
+        LoadScenarioFromString("controller: {opg_com_weight: 0.0}")
+    with pytest.raises(ScenarioError, match=r"controller\.opg_joint_limits\.KNEE': unknown joint"):
+        LoadScenarioFromString("controller: {opg_joint_limits: {KNEE: [0.25, 1.0]}}")
+    with pytest.raises(ScenarioError, match=r"controller\.opg_joint_limits\.RLEG_JOINT3"):
+        LoadScenarioFromString("controller: {opg_joint_limits: {RLEG_JOINT3: [1.0, 0.25]}}")

@@ -50,3 +50,30 @@ def test_scripted_trash_can_opens_the_lid_on_one_leg_and_comes_back():
     assert abs(to_two["at"]["dz"]) < params.level_threshold
     assert abs(to_two["at"]["dx"]) < params.x_threshold
     assert result["opg_failures"] == 0
+
+
+@pytest.mark.slow
+def test_scripted_box_lift_hooks_the_handles_and_the_operator_feels_the_box():
+    import numpy as np
+
+    result = RunTeleop(_Scenario("box_lift"), seed=0)
+    assert not result["fell"], result["fall_reason"]
+    assert result["success"], result["metrics"]
+    metrics = result["metrics"]
+    assert metrics["box_rise_max_m"] > 0.12 and metrics["box_held_high_s"] >= 2.0
+    assert result["opg_failures"] == 0
+    # Force feedback: the sum of both hands' feedback z (cockpit frame) goes from about
+    # nothing before the hooks take the box to about its weight (16 kg) while it is held:
+    # the operator feels the box pull the hands down.
+    trace = np.asarray(result["hand_feedback_z_trace_N"])
+    dt = result["hand_feedback_z_N"]["trace_every_s"]
+    second = round(1.0 / dt)
+    # The weight comes on: the first sample from which the feedback stays below -40 N for 1 s.
+    loaded = np.convolve(trace < -40.0, np.ones(second), "valid") == second
+    assert loaded.any()
+    onset = int(np.argmax(loaded))
+    before = np.median(trace[onset - round(1.5 / dt) : onset - round(0.5 / dt)])
+    held = np.median(trace[onset + 3 * second :])
+    weight = 16.0 * 9.81
+    assert abs(before) < 15.0
+    assert abs((before - held) - weight) < 0.1 * weight, (before, held)
