@@ -86,6 +86,7 @@ def tiny_run(tmp_path_factory):
         seq_length=10,
         time_budget_s=60.0,
         num_threads=1,
+        trim_idle_start=False,  # every recorded frame counts in the checks below
     )
     start = time.monotonic()
     summary = Train(data, out, config, progress=False)
@@ -133,3 +134,22 @@ def test_train_needs_successful_episodes(tmp_path):
     WriteEpisode(tmp_path / "data", MakeSyntheticEpisode(length=5, seed=0, success=False))
     with pytest.raises(ValueError, match="no successful episodes"):
         Train(tmp_path / "data", tmp_path / "run", TrainConfig(), progress=False)
+
+
+def test_trim_idle_start_drops_the_lead_in_before_the_command_moves():
+    from wbil.learning.synthetic import MakeSyntheticEpisode
+    from wbil.learning.train import TrimIdleStart
+
+    episode = MakeSyntheticEpisode(length=60, seed=0)
+    q = episode.q_command.copy()
+    q[:15] = q[0]  # idle for 15 frames
+    q[15:] += 0.05  # then the command moves
+    episode.q_command = q
+    trimmed = TrimIdleStart(episode, TrainConfig(idle_threshold=0.01, idle_keep=1))
+    assert len(trimmed.time) == 46 and trimmed.time[0] == episode.time[14]
+    for name in ("image", "wrench", "q_measured", "q_command", "contact_mode"):
+        assert len(getattr(trimmed, name)) == 46
+    # A command that never moves is left alone.
+    still = MakeSyntheticEpisode(length=20, seed=1)
+    still.q_command = np.repeat(still.q_command[:1], 20, axis=0)
+    assert len(TrimIdleStart(still, TrainConfig()).time) == 20
