@@ -129,7 +129,7 @@ def _AddHandPayload(plant: MultibodyPlant, robot, side: str, mass: float):
     return body
 
 
-def _AddObject(plant: MultibodyPlant, config: ObjectConfig, X_WObject: RigidTransform):
+def _AddObject(plant: MultibodyPlant, config: ObjectConfig, X_WObject: RigidTransform, robot=None):
     from wbil.diagrams import task_objects
 
     if config.kind == "box":
@@ -143,7 +143,13 @@ def _AddObject(plant: MultibodyPlant, config: ObjectConfig, X_WObject: RigidTran
             kwargs["cloth"] = options["cloth"]
         if "grid" in options:
             kwargs["grid"] = int(options["grid"])
-        return task_objects.AddClothTask(plant, X_WObject, **kwargs)
+        if "grasp_hand" in options:  # the hand-tab weld (diagrams/grasp.py switches it)
+            from wbil.diagrams.grasp import GraspHandBody
+
+            kwargs["hand_body"], kwargs["X_HandTab"] = GraspHandBody(plant, robot, options["grasp_hand"])
+        task = task_objects.AddClothTask(plant, X_WObject, **kwargs)
+        task.grasp_hand = options.get("grasp_hand")
+        return task
     raise ValueError(f"unknown object kind {config.kind}")
 
 
@@ -154,7 +160,7 @@ def _PopulatePlant(plant: MultibodyPlant, scenario: Scenario, poses: list[RigidT
     _AddGround(plant, scenario.ground_friction)
     for side, mass in scenario.robot.hand_payload_kg.items():
         _AddHandPayload(plant, robot, side, mass)
-    handles = [_AddObject(plant, config, X) for config, X in zip(scenario.objects, poses, strict=True)]
+    handles = [_AddObject(plant, config, X, robot) for config, X in zip(scenario.objects, poses, strict=True)]
     return robot, handles
 
 

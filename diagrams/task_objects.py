@@ -422,6 +422,9 @@ class ClothTask:
     """Weld between the tab and the hand body passed to AddClothTask, if any.
     ACTIVE in a new context (Drake has no default-inactive constraints): call
     SetClothGraspActive(plant, context, task, False) after creating the context."""
+    grasp_hand: str | None = None
+    """"right" or "left": the robot hand of the weld, where the station adds one
+    (diagrams/grasp.py switches it)."""
     joints: list[QuaternionFloatingJoint] = field(default_factory=list)
     """Floating joints (with drag-like damping) of the plates and of the tab."""
     fem_top_triangles: np.ndarray | None = None

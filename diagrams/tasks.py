@@ -11,7 +11,8 @@ run loop's FallMonitor).
   that high for ``BOX_HOLD_S`` without interruption.
 - cloth: at the end the object is uncovered: task_objects.ObjectUncoveredFraction
   (the share of the object's top samples with no cloth above them) is at least
-  ``CLOTH_UNCOVERED``.
+  ``CLOTH_UNCOVERED``. Its monitor also runs the grasp (diagrams/grasp.py ClothGrasp:
+  the hand-tab weld follows the trigger and the tab's distance to the hand).
 """
 
 from __future__ import annotations
@@ -73,6 +74,10 @@ class TaskMonitor:
 
     def _Sample(self, plant_context, t: float, dt: float):
         pass
+
+    def Samplers(self, root) -> list:
+        """Samplers the task itself needs in the run (RunTask adds them before it starts)."""
+        return []
 
     def Metrics(self, root) -> dict:
         metrics = self._Metrics(self._plant.GetMyContextFromRoot(root))
@@ -153,6 +158,18 @@ class ClothMonitor(TaskMonitor):
         super().__init__(diagram, info)
         self._cloth = self._Object("cloth").handles
         self.start_fraction = None
+        # The trigger-and-geometry grasp (diagrams/grasp.py), where the station added a weld.
+        self.grasp = None
+        if self._cloth.grasp_weld_id is not None and self._cloth.grasp_hand is not None:
+            from wbil.diagrams.grasp import ClothGrasp
+
+            self.grasp = ClothGrasp(diagram, info, self._cloth, self._cloth.grasp_hand)
+
+    def Samplers(self, root):
+        if self.grasp is None:
+            return []
+        self.grasp.Start(root)
+        return [self.grasp]
 
     def _Fraction(self, plant_context) -> float:
         from wbil.diagrams.task_objects import ObjectUncoveredFraction
@@ -169,6 +186,8 @@ class ClothMonitor(TaskMonitor):
             "success": bool(fraction >= CLOTH_UNCOVERED),
             "uncovered_fraction_start": self.start_fraction,
             "uncovered_fraction_end": fraction,
+            "grasp_events": list(self.grasp.events) if self.grasp is not None else [],
+            "grasp_min_distance_m": self.grasp.min_distance if self.grasp is not None else None,
         }
 
 
@@ -217,6 +236,7 @@ def RunTask(
     query_port = station.GetOutputPort("query_object")
     falls = FallMonitor(info, query_port.Eval(station_context).inspector())
     monitor = MakeTaskMonitor(task, diagram, info)
+    samplers = list(samplers) + monitor.Samplers(root)
     wbc = diagram.GetSubsystemByName("whole_body_controller")
     simulator.Initialize()
     if meshcat is not None and html_path:

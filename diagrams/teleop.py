@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from pydrake.geometry import Meshcat
+from pydrake.math import RigidTransform
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from wbil.diagrams.pose_generation import AddPoseGeneration, PoseGenerationSystems
 from wbil.diagrams.scenario import Scenario
@@ -61,6 +62,11 @@ def TaskLayoutOf(info: StationInfo) -> TaskLayout:
             instance = placement.handles.model_instance
             for frame in ("pedal_press_point", "opening"):
                 objects[frame] = plant.GetFrameByName(frame, instance).CalcPoseInWorld(context)
+        if placement.kind == "cloth":
+            # The operator sees where the tab lies once the cloth has draped (it starts flat).
+            from wbil.diagrams.grasp import TAB_AT_REST
+
+            objects["cloth_grasp_tab"] = placement.X_WObject @ RigidTransform(TAB_AT_REST)
     return TaskLayout(X_WEndEffector=X_WE, objects=objects)
 
 

@@ -244,7 +244,65 @@ def BoxLiftDemonstration(layout: TaskLayout, style: DemonstratorStyle) -> Script
     return plan.Operator()
 
 
-DEMONSTRATIONS = {"trash_can": TrashCanDemonstration, "box_lift": BoxLiftDemonstration}
+# The cloth pull (m, world, relative to where the tab lay): how far above the tab the
+# grasp point waits before going down, how far back (toward the robot), aside (to the
+# grasping hand's side) and up it carries the tab, and how high above the table it lets go.
+CLOTH_APPROACH_ABOVE = 0.08
+CLOTH_GRASP_ABOVE = 0.015
+CLOTH_PULL_BACK = 0.19
+CLOTH_PULL_UP = 0.30
+CLOTH_ASIDE = 0.30
+CLOTH_DROP_ABOVE = 0.12
+
+
+def ClothDemonstration(layout: TaskLayout, style: DemonstratorStyle) -> ScriptedOperator:
+    """Reach the cloth's grasp tab with the right hand (the grasp orientation of
+    diagrams/grasp.py: palm toward the robot, finger tips level just above the tab), pull
+    the trigger (the grasp catches the tab), pull the cloth back and up off the cube,
+    carry it aside to the right, lower it beside the table and open the trigger to drop
+    it, then bring the hand back. From the reach on the operator watches the hand and
+    corrects it (VisualServo)."""
+    from wbil.diagrams.grasp import GRASP_POINT, R_WGRASP
+
+    hand = "right_hand"
+    p_tab = layout.objects["cloth_grasp_tab"].translation()
+    p0 = layout.X_WEndEffector[hand].translation()
+    side = -1.0  # the right hand carries the cloth to the robot's right (-y)
+
+    def At(dx, dy, dz):
+        """The displacement that puts the grasp point at the tab's rest position + (dx, dy, dz)."""
+        return p_tab + np.array([dx, dy, dz]) - R_WGRASP @ GRASP_POINT - p0
+
+    plan = _Plan(layout, style)
+    plan.Wait(0.5)
+    plan.Press(*RECORD)
+    plan.Turn(hand, R_WGRASP)
+    above = CLOTH_APPROACH_ABOVE + style.lift_extra
+    plan.Move(3.0, **{hand: At(-0.03, style.path_offset, above)})
+    plan.Servo(hand, gain=2.0)
+    plan.Move(1.5, **{hand: At(0.0, 0.0, above)})
+    plan.Move(1.5, **{hand: At(0.0, 0.0, CLOTH_GRASP_ABOVE - 0.5 * style.depth_extra)})
+    plan.Wait(1.0)
+    plan.Move(0.6, triggers=(1.0, 0.0))
+    plan.Pause()
+    back, up = CLOTH_PULL_BACK, CLOTH_PULL_UP + style.lift_extra
+    plan.Move(2.0, **{hand: At(-back, 0.0, up)})
+    # Aside at the same distance (the cloth on the table is dragged off the cube sideways).
+    aside = side * CLOTH_ASIDE + style.path_offset
+    plan.Move(2.5, **{hand: At(-back, aside, up)})
+    plan.Move(1.5, **{hand: At(-back, aside, CLOTH_DROP_ABOVE)})
+    plan.Pause()
+    plan.Move(0.6, triggers=(0.0, 0.0))
+    plan.Wait(1.0)
+    plan.Turn(hand, layout.X_WEndEffector[hand].rotation())
+    plan.Move(2.5, **{hand: [0.0, 0.0, 0.0]})
+    plan.Wait(1.5)
+    plan.Press(*RECORD)
+    plan.Wait(0.5)
+    return plan.Operator()
+
+
+DEMONSTRATIONS = {"trash_can": TrashCanDemonstration, "box_lift": BoxLiftDemonstration, "cloth": ClothDemonstration}
 
 
 def MakeDemonstrator(task: str, layout: TaskLayout, seed: int) -> tuple[ScriptedOperator, dict]:

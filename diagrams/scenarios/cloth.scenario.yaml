@@ -14,4 +14,6 @@ objects:
     # Table footprint center on the floor.
     xyz: [0.55, 0.0, 0.0]
     xyz_range: [0.02, 0.03, 0.0]
-    options: {cloth: plates, grid: "6"}
+    # grasp_hand: the hand welded to the grasp tab while it grasps (diagrams/grasp.py).
+    options: {cloth: plates, grid: "6", grasp_hand: right}
+task: cloth

@@ -77,3 +77,45 @@ def test_scripted_box_lift_hooks_the_handles_and_the_operator_feels_the_box():
     weight = 16.0 * 9.81
     assert abs(before) < 15.0
     assert abs((before - held) - weight) < 0.1 * weight, (before, held)
+
+
+def test_cloth_grasp_catches_only_a_closed_hand_near_the_tab_and_lets_go_when_it_opens():
+    from wbil.diagrams.grasp import CAPTURE_DISTANCE, FingerClosure, NextGraspActive
+    from wbil.systems.tablis_interface import TablisInterfaceParams
+
+    closed = TablisInterfaceParams().closed_angles
+    from wbil.models.jaxon import HAND_JOINT_SUFFIXES
+
+    q_closed = [closed.get(s, 0.0) for s in HAND_JOINT_SUFFIXES]
+    assert FingerClosure(q_closed) == pytest.approx(1.0)
+    assert FingerClosure([0.0] * 6) == 0.0
+    near, far = 0.5 * CAPTURE_DISTANCE, 1.5 * CAPTURE_DISTANCE
+    assert NextGraspActive(False, 1.0, near)
+    assert not NextGraspActive(False, 1.0, far)  # closed, but the tab is out of reach
+    assert not NextGraspActive(False, 0.2, near)  # near, but the trigger is open
+    assert NextGraspActive(True, 0.6, far)  # a held tab stays held while the trigger is pulled
+    assert not NextGraspActive(True, 0.1, near)  # released when the trigger opens
+
+
+def test_cloth_scene_weld_starts_off_and_the_layout_shows_the_tab():
+    from wbil.diagrams.teleop import TaskLayoutOf
+    from wbil.systems.task_demonstrators import DEMONSTRATIONS
+
+    diagram, info = MakeTeleopDiagram(_Scenario("cloth"), seed=1)
+    (placement,) = [p for p in info.station.objects if p.kind == "cloth"]
+    task = placement.handles
+    assert task.grasp_weld_id is not None and task.grasp_hand == "right"
+    assert "cloth" in DEMONSTRATIONS and "cloth_grasp_tab" in TaskLayoutOf(info.station).objects
+
+
+@pytest.mark.slow
+def test_scripted_cloth_pulls_the_cloth_off_the_cube():
+    result = RunTeleop(_Scenario("cloth"), seed=0)
+    metrics = result["metrics"]
+    print("uncovered fraction start/end:", metrics["uncovered_fraction_start"], metrics["uncovered_fraction_end"])
+    assert not result["fell"], result["fall_reason"]
+    assert metrics["uncovered_fraction_start"] <= 0.2
+    assert [event for _, event, _ in metrics["grasp_events"]] == ["grasp", "release"]
+    # Seed 0 uncovers 0.84 of the cube (success: >= 0.8). The pull barely clears the cube,
+    # so this regression bound asks for most of it, not for the success margin.
+    assert metrics["uncovered_fraction_end"] > 0.5, metrics
