@@ -53,6 +53,20 @@ def MeanDemonstration(data_dir: str, successful_only: bool = True) -> tuple[np.n
     return t0 + dt * np.arange(length), padded.mean(axis=0)
 
 
+def _DemonstrationStart(run: str) -> tuple[np.ndarray, float] | None:
+    """(start command, start time) of the training demonstrations (train_summary.json), if recorded."""
+    import json
+    from pathlib import Path
+
+    path = Path(run) / "train_summary.json"
+    if not path.is_file():
+        return None
+    summary = json.loads(path.read_text())
+    if "start_command" not in summary:
+        return None
+    return np.asarray(summary["start_command"], dtype=float), float(summary["start_time_s"])
+
+
 def MakeAutonomyDiagram(
     scenario: Scenario,
     run: str | None = None,
@@ -91,14 +105,18 @@ def MakeAutonomyDiagram(
         raise ValueError(f"unknown baseline '{baseline}' (have: replay)")
     else:
         from wbil.learning.policy import LoadPolicy
-        from wbil.systems.learned_policy import LearnedPolicy
+        from wbil.systems.learned_policy import LearnedPolicy, LearnedPolicyParams
 
         if run is None:
             raise ValueError("the autonomy diagram needs a training run folder (wbil train --out RUN)")
         if not station.HasOutputPort("head_camera_rgb_image"):
             raise ValueError("the learned policy needs the head camera (scenario camera.enabled: true)")
         policy = LoadPolicy(run, policy_config) if policy_config is not None else LoadPolicy(run)
-        learned = builder.AddNamedSystem("learned_policy", LearnedPolicy(policy, q0))
+        q_start, params = q0, LearnedPolicyParams()
+        start = _DemonstrationStart(run)
+        if start is not None:  # hold the demonstrations' start posture until their start time
+            q_start, params.start_time = start
+        learned = builder.AddNamedSystem("learned_policy", LearnedPolicy(policy, q_start, params))
         builder.Connect(station.GetOutputPort("head_camera_rgb_image"), learned.GetInputPort("head_camera_rgb_image"))
         for sensor in SENSORS:
             name = f"{sensor}_wrench_measured"

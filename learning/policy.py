@@ -99,11 +99,17 @@ class Policy:
         """RMS (normalized units) of the last step's observed s against its prediction (nan before)."""
         return self._prediction_error
 
-    def Reset(self) -> None:
-        """Forgets the recurrent state, the last command and the PB estimate (new episode)."""
+    def Reset(self, command: np.ndarray | None = None) -> None:
+        """Forgets the recurrent state, the last command and the PB estimate (new episode).
+
+        ``command``: the joint command in force at the start (u_0 of the first step). The
+        demonstrations' u is the pose generators' command, whose legs differ from the
+        measured ones (the balance controller solves its own leg IK): the measured
+        posture as u_0 is off the training data, and the policy then stays put. Without
+        it the first step uses q_measured."""
         self._pb = self._initial_pb.clone()
         self._hidden = None
-        self._previous_command = None
+        self._previous_command = None if command is None else torch.as_tensor(np.asarray(command, dtype=np.float32))
         self._predicted_state = None
         self._prediction_error = float("nan")
         self._steps = 0

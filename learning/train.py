@@ -399,6 +399,10 @@ def _Train(data_dir: Path, out_dir: Path, config: TrainConfig, progress: bool) -
         "num_episodes": len(episodes),
         "num_frames": int(len(frames)),
         "episode_lengths": [len(e) for e in episodes],
+        # Where the (trimmed) demonstrations start: the mean first joint command and its
+        # mean time; an autonomous run holds that command until then (diagrams/autonomy.py).
+        "start_command": np.mean([e.q_command[0] for e in episodes], axis=0).tolist(),
+        "start_time_s": float(np.mean([e.time[0] for e in episodes])),
         "autoencoder": {
             "epochs": ae_history["epochs"],
             "train_loss": ae_history["train_loss"],

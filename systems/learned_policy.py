@@ -25,6 +25,11 @@ class LearnedPolicyParams:
     # Control period (s); the paper's policy runs at the camera rate, 10 Hz. Keep it equal
     # to the EpisodeRecorder's period: the network predicts one recorded step ahead.
     period: float = 0.1
+    # The command stays at q_initial until this time (s), then the policy starts from a
+    # fresh state: the robot first settles into the posture the demonstrations start
+    # from (their recordings begin after the pose generators have settled, with the
+    # head and legs where those put them, not in the station's reset pose).
+    start_time: float = 0.0
 
 
 @dataclass
@@ -116,7 +121,7 @@ class LearnedPolicy(LeafSystem):
         return self._policy
 
     def _Initialize(self, context, state):
-        self._policy.Reset()
+        self._policy.Reset(self._q_initial)
         state.get_mutable_discrete_state().get_mutable_vector(self._command_index).SetFromVector(self._q_initial)
         state.get_mutable_abstract_state(self._status_index).set_value(PolicyStatus(pb=self._policy.pb))
 
@@ -134,6 +139,10 @@ class LearnedPolicy(LeafSystem):
         # A camera hold that has not sampled a render yet holds an all-zero image (a
         # render is opaque: alpha 255). Wait for the first frame without stepping.
         camera_ready = bool(image.data[:, :, 3].any())
+        started = context.get_time() >= self._params.start_time - 1e-9
+        if started and previous.steps == 0 and self._params.start_time > 0:
+            self._policy.Reset(self._q_initial)
+        camera_ready = camera_ready and started
         held = True
         if camera_ready:
             wrenches = np.stack([port.Eval(context) for port in self._wrench_ports])
