@@ -92,6 +92,17 @@ def sim(
 TASKS = ("box_lift", "trash_can", "cloth")
 
 
+def _LoadTaskScenario(name: str):
+    """The scenario of a task (a task name, a scenario name or a YAML path), or a clear error."""
+    try:
+        loaded = LoadScenario(name)
+    except ScenarioError as e:
+        _Fail(str(e))
+    if not loaded.task:
+        _Fail(f"scenario '{loaded.name}' names no task (set task: box_lift | trash_can | cloth)")
+    return loaded
+
+
 def MakeOperatorSource(spec: str, meshcat=None, lcm_url: str | None = None):
     """ "scripted" (returned as is), or a TablisSource for "meshcat", "lcm" or "replay:PATH"."""
     if spec == "scripted":
@@ -125,12 +136,7 @@ def teleop(
     as_json: bool = typer.Option(False, "--json", help="print one JSON object with the results"),
 ):
     """Teleoperate a task through the paper's pipeline and report success and timing."""
-    try:
-        loaded = LoadScenario(task)
-    except ScenarioError as e:
-        _Fail(str(e))
-    if not loaded.task:
-        _Fail(f"scenario '{loaded.name}' names no task (set task: box_lift | trash_can | cloth)")
+    loaded = _LoadTaskScenario(task)
     if duration is not None and not (duration > 0 and math.isfinite(duration)):
         _Fail(f"--duration must be a positive number of seconds, got {duration}")
     if no_camera:
@@ -192,12 +198,7 @@ def collect(
     """Record scripted teleoperation demonstrations over randomized layouts (HDF5 + MP4 per episode)."""
     if episodes < 1 or workers < 1:
         _Fail("--episodes and --workers must be at least 1")
-    try:
-        loaded = LoadScenario(task)
-    except ScenarioError as e:
-        _Fail(str(e))
-    if not loaded.task:
-        _Fail(f"scenario '{loaded.name}' names no task")
+    loaded = _LoadTaskScenario(task)
     if not loaded.camera.enabled:
         _Fail(f"scenario '{loaded.name}': recording needs the head camera (camera.enabled: true)")
     from wbil.diagrams.collect import Collect
@@ -275,12 +276,7 @@ def evaluate(
     as_json: bool = typer.Option(False, "--json", help="print one JSON object with the results"),
 ):
     """Run the learned policy (or the replay baseline) on unseen seeded layouts; report the success rate."""
-    try:
-        loaded = LoadScenario(task)
-    except ScenarioError as e:
-        _Fail(str(e))
-    if not loaded.task:
-        _Fail(f"scenario '{loaded.name}' names no task")
+    loaded = _LoadTaskScenario(task)
     if baseline is None and policy is None:
         _Fail("give --policy RUN (or --baseline replay --data DIR)")
     if baseline not in (None, "replay"):

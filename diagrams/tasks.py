@@ -22,6 +22,7 @@ import math
 import numpy as np
 from pydrake.systems.framework import Diagram
 from wbil.diagrams.station import StationInfo
+from wbil.systems.foot_step_commander import FeetDifference
 from wbil.systems.messages import DOUBLE_SUPPORT
 
 LID_OPEN_DEG = 45.0
@@ -31,11 +32,9 @@ CLOTH_UNCOVERED = 0.8
 
 
 def _FeetDifference(contact) -> dict:
-    """Height and forward offset (m) of the commanded left foot over the right, averaged
-    over both feet's frames (FootStepCommander.NextMode's measure)."""
-    L_in_R = (contact.X_PRightFoot.inverse() @ contact.X_PLeftFoot).translation()
-    R_in_L = (contact.X_PLeftFoot.inverse() @ contact.X_PRightFoot).translation()
-    return {"dz": float(0.5 * (L_in_R[2] - R_in_L[2])), "dx": float(0.5 * (L_in_R[0] - R_in_L[0]))}
+    """The Foot Step Commander's own measure of the commanded feet (FeetDifference)."""
+    dz, dx = FeetDifference(contact.X_PLeftFoot, contact.X_PRightFoot)
+    return {"dz": dz, "dx": dx}
 
 
 class TaskMonitor:

@@ -27,6 +27,15 @@ class FootStepCommanderParams:
     min_dwell: float = 0.5
 
 
+def FeetDifference(X_PLeftFoot, X_PRightFoot) -> tuple[float, float]:
+    """(dz, dx): height and forward offset (m) of the left foot over the right, in the feet's
+    own frames (averaged both ways): the commanded pelvis may be tilted (the OPG rolls it
+    to lift a foot), which would shrink a difference measured in its frame."""
+    L_in_R = (X_PRightFoot.inverse() @ X_PLeftFoot).translation()
+    R_in_L = (X_PLeftFoot.inverse() @ X_PRightFoot).translation()
+    return float(0.5 * (L_in_R[2] - R_in_L[2])), float(0.5 * (L_in_R[0] - R_in_L[0]))
+
+
 class FootStepCommander(LeafSystem):
     """Switches the contact mode from the commanded posture (paper, "Foot Step Commander").
 
@@ -81,13 +90,7 @@ class FootStepCommander(LeafSystem):
         """The mode after seeing ``q_command`` at ``time`` (pure function of its inputs)."""
         params = self._params
         X_PL, X_PR = self.FeetInPelvis(q_command)
-        # Height and forward offset of the left foot over the right, in the feet's own
-        # frames (averaged both ways): the commanded pelvis may be tilted (the OPG rolls
-        # it to lift a foot), which would shrink a difference measured in its frame.
-        L_in_R = (X_PR.inverse() @ X_PL).translation()
-        R_in_L = (X_PL.inverse() @ X_PR).translation()
-        dz = 0.5 * (L_in_R[2] - R_in_L[2])
-        dx = 0.5 * (L_in_R[0] - R_in_L[0])
+        dz, dx = FeetDifference(X_PL, X_PR)
         mode = previous.mode
         may_switch = time - previous.switch_time >= params.min_dwell or previous.switches == 0
         if mode == DOUBLE_SUPPORT:

@@ -36,7 +36,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RotationMatrix
 from pydrake.systems.framework import LeafSystem
-from wbil.models.jaxon import FORCE_SENSORS, HAND_BODIES, HAND_JOINT_NAMES, MakeControllerPlant
+from wbil.models.jaxon import FORCE_SENSORS, HAND_JOINT_NAMES, HandMass, MakeControllerPlant
 from wbil.systems.messages import (
     DOUBLE_SUPPORT,
     END_EFFECTORS,
@@ -142,7 +142,7 @@ class TablisInterface(LeafSystem):
             name: self._plant.GetJointByName(FORCE_SENSORS[sensor][0], self._model).child_body()
             for name, sensor in _SENSOR_OF.items()
         }
-        self._hand_mass = self._HandMasses()
+        self._hand_mass = {f"{side}_hand": HandMass(self._plant, self._model, side) for side in ("right", "left")}
         self._finger_open, self._finger_closed, self._finger_locked = self._FingerTables()
 
         self._operator_state_port = self.DeclareAbstractInputPort(
@@ -191,23 +191,6 @@ class TablisInterface(LeafSystem):
         return self._params
 
     # ------------------------------------------------------------------ tables
-    def _HandMasses(self) -> dict[str, float]:
-        """Mass below each wrist sensor: the hand body and its fingers (bodies named after the
-        hand's prefix, e.g. RARM_HAND, RARM_INDEX_LINK0: the same rule as the WholeBodyController)."""
-        masses = {}
-        for side in ("right", "left"):
-            hand = self._plant.GetBodyByName(HAND_BODIES[side], self._model)
-            prefix = HAND_BODIES[side].split("_")[0]
-            fingers = [
-                self._plant.get_body(b)
-                for b in self._plant.GetBodyIndices(self._model)
-                if self._plant.get_body(b).name().startswith(prefix)
-                and self._plant.get_body(b).name() != hand.name()
-                and any(k in self._plant.get_body(b).name() for k in ("INDEX", "MIDDLE", "THUMB", "LOCK"))
-            ]
-            masses[f"{side}_hand"] = hand.default_mass() + sum(b.default_mass() for b in fingers)
-        return masses
-
     def _FingerTables(self):
         p = self._params
         n = len(HAND_JOINT_NAMES)

@@ -70,6 +70,7 @@ from wbil.models.jaxon import (
     FOOT_BODIES,
     HAND_BODIES,
     PELVIS_BODY,
+    HandMass,
     MakeControllerPlant,
     RobotJoints,
 )
@@ -300,16 +301,7 @@ class WholeBodyController(LeafSystem):
         self._hand_bodies = [plant.GetBodyByName(HAND_BODIES[s], model) for s in SIDES]
         self._B = plant.MakeActuationMatrix()
         self._mass = plant.CalcTotalMass(self._measured)
-        self._hand_mass = []
-        for side in SIDES:
-            hand = plant.GetBodyByName(HAND_BODIES[side], model)
-            below = [hand] + [
-                plant.get_body(b)
-                for b in plant.GetBodyIndices(model)
-                if plant.get_body(b).name().startswith(HAND_BODIES[side].split("_")[0])
-                and any(k in plant.get_body(b).name() for k in ("INDEX", "MIDDLE", "THUMB", "LOCK"))
-            ]
-            self._hand_mass.append(sum(b.default_mass() for b in below))
+        self._hand_mass = [HandMass(plant, model, side) for side in SIDES]
         # The sole below each ankle sensor (its weight is in the swing foot's reading).
         self._sole_mass = plant.GetBodyByName(FOOT_BODIES["left"], model).default_mass()
         nq, nv = plant.num_positions(), plant.num_velocities()

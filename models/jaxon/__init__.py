@@ -112,6 +112,20 @@ def AddJaxon(plant: MultibodyPlant, parser: Parser | None = None, name: str | No
     return model
 
 
+def HandMass(plant: MultibodyPlant, model, side: str) -> float:
+    """Mass (kg) below a wrist force sensor: the hand body and its fingers and lock (the
+    bodies named after the hand's prefix with INDEX, MIDDLE, THUMB or LOCK)."""
+    hand = plant.GetBodyByName(HAND_BODIES[side], model)
+    prefix = HAND_BODIES[side].split("_")[0]
+    fingers = [
+        plant.get_body(b)
+        for b in plant.GetBodyIndices(model)
+        if plant.get_body(b).name().startswith(prefix)
+        and any(k in plant.get_body(b).name() for k in ("INDEX", "MIDDLE", "THUMB", "LOCK"))
+    ]
+    return hand.default_mass() + sum(body.default_mass() for body in fingers)
+
+
 class RobotJoints:
     """Maps between wbil's joint order and a finalized plant's q / v vectors.
 
