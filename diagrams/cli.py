@@ -228,6 +228,9 @@ def train(
     budget: float | None = typer.Option(None, help="wall-clock budget in seconds (default: the config's)"),
     epochs: int | None = typer.Option(None, help="PB-LSTM epochs (default: the config's)"),
     seed: int = typer.Option(0, help="training seed"),
+    state_hold: float | None = typer.Option(
+        None, help="share of PB-LSTM training windows whose observations are held (default: the config's)"
+    ),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object with the summary"),
 ):
     """Train the autoencoder and the PB-LSTM on the successful recorded demonstrations."""
@@ -240,6 +243,10 @@ def train(
         config.time_budget_s = budget
     if epochs is not None:
         config.epochs = epochs
+    if state_hold is not None:
+        if not 0.0 <= state_hold <= 1.0:
+            _Fail(f"--state-hold {state_hold} is not within [0, 1]")
+        config.state_hold = state_hold
     try:
         summary = Train(data, out, config, progress=not as_json)
     except (EpisodeError, ValueError, FileNotFoundError) as e:

@@ -92,6 +92,13 @@ class TrainConfig:
     # Gaussian noise (normalized units) added to the network inputs during training, so
     # the closed loop at run time tolerates its own small errors (0: plain teacher forcing).
     input_noise: float = 0.02
+    # Observation hold (0..1): the probability that a training window's observed state
+    # inputs are held from a random step of it on (targets unchanged). The
+    # network then cannot lean on the consequences of the demonstrator's own motion in the
+    # observations (the wrench transients it causes) and must carry a motion from its own
+    # commands and memory; in closed loop those consequences come only from its own,
+    # smaller, motion, and without this the policy's first move died out (docs/learning.md).
+    state_hold: float = 0.5
     # Gradient norm clip.
     grad_clip: float = 1.0
 
@@ -112,6 +119,12 @@ class TrainConfig:
     trim_idle_start: bool = True
     idle_threshold: float = 0.01
     idle_keep: int = 1
+    # Rest after the task: each demonstration's last frame (s and u) repeated this many
+    # steps, so the network learns to stay at rest once the task is done. The recordings
+    # stop about a second after the demonstrator does, and an autonomous run lasts
+    # longer than that: without the rest a policy that had finished started the task
+    # over (docs/learning.md).
+    idle_end_steps: int = 30
     # Write the figures (loss_curves.png, reconstructions.png, open_loop.png).
     figures: bool = True
 

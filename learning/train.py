@@ -178,6 +178,18 @@ def StatesAndCommands(
     return states, commands
 
 
+def PadIdleEnd(
+    states: list[np.ndarray], commands: list[np.ndarray], steps: int
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Each sequence with its last (s, u) repeated ``steps`` more times (TrainConfig.idle_end_steps)."""
+    if steps <= 0:
+        return states, commands
+    return (
+        [np.concatenate([s, np.repeat(s[-1:], steps, axis=0)]) for s in states],
+        [np.concatenate([u, np.repeat(u[-1:], steps, axis=0)]) for u in commands],
+    )
+
+
 def MakeSequences(
     states: list[np.ndarray], commands: list[np.ndarray], state_normalizer: Normalizer, command_normalizer: Normalizer
 ) -> Sequences:
@@ -200,7 +212,12 @@ def _MaskedMse(prediction: torch.Tensor, target: torch.Tensor, mask: torch.Tenso
 
 
 def PBLSTMLoss(
-    model: PBLSTM, batch: dict[str, torch.Tensor], hidden=None, input_noise: float = 0.0, generator=None
+    model: PBLSTM,
+    batch: dict[str, torch.Tensor],
+    hidden=None,
+    input_noise: float = 0.0,
+    generator=None,
+    state_hold: float = 0.0,
 ) -> tuple[torch.Tensor, dict]:
     """Next-step MSE over a window (lerobot-style ``forward(batch) -> (loss, info)``).
 
@@ -210,6 +227,14 @@ def PBLSTMLoss(
     """
     state, command, mask = batch[STATE], batch[COMMAND], batch[MASK]
     inputs_s, inputs_u = state[:, :-1], command[:, :-1]
+    if state_hold > 0:
+        # In a random share of the windows, hold the observed state from a random step on.
+        count, length = inputs_s.shape[:2]
+        held = torch.rand(count, generator=generator) < state_hold
+        onset = torch.randint(0, length, (count,), generator=generator)
+        steps = torch.arange(length)
+        source = torch.where(held[:, None] & (steps[None, :] > onset[:, None]), onset[:, None], steps[None, :])
+        inputs_s = torch.gather(inputs_s, 1, source[:, :, None].expand_as(inputs_s))
     if input_noise > 0:
         inputs_s = inputs_s + input_noise * torch.randn(inputs_s.shape, generator=generator)
         inputs_u = inputs_u + input_noise * torch.randn(inputs_u.shape, generator=generator)
@@ -264,7 +289,7 @@ def TrainPBLSTM(
                 steps = batch[MASK][:, 1:].sum().item()
                 if steps == 0:
                     break
-                loss, info = PBLSTMLoss(model, batch, hidden, config.input_noise, generator)
+                loss, info = PBLSTMLoss(model, batch, hidden, config.input_noise, generator, config.state_hold)
                 optimizer.zero_grad()
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(weights, config.grad_clip)
@@ -365,7 +390,9 @@ def _Train(data_dir: Path, out_dir: Path, config: TrainConfig, progress: bool) -
     states, commands = StatesAndCommands(episodes, latents, config)
     state_normalizer = Normalizer.Fit(np.concatenate(states), config.std_floor)
     command_normalizer = Normalizer.Fit(np.concatenate(commands), config.std_floor)
-    sequences = MakeSequences(states, commands, state_normalizer, command_normalizer)
+    sequences = MakeSequences(
+        *PadIdleEnd(states, commands, config.idle_end_steps), state_normalizer, command_normalizer
+    )
     timings["encode_s"] = time.monotonic() - t
 
     lstm_budget = max(1.0, budget_end - config.reserve_s - time.monotonic())
@@ -478,8 +505,9 @@ def _Figures(out_dir, run: Run, episodes, sequences, ae_history, lstm_history, h
     free_s, free_u = FreeRun(run.pblstm, sequences, k)
     recorded = episodes[k]
     time_axis = recorded.time[1:]
-    u_one, u_loop, u_free = (run.command_normalizer.Denormalize(x) for x in (one_step_u, loop_u, free_u))
-    s_one, s_loop, s_free = (run.state_normalizer.Denormalize(x) for x in (one_step_s, loop_s, free_s))
+    n = len(time_axis)  # the recording only, without the rest appended in training
+    u_one, u_loop, u_free = (run.command_normalizer.Denormalize(x[:n]) for x in (one_step_u, loop_u, free_u))
+    s_one, s_loop, s_free = (run.state_normalizer.Denormalize(x[:n]) for x in (one_step_s, loop_s, free_s))
     spread = recorded.q_command[:, : len(JOINT_NAMES) - len(HAND_JOINT_NAMES)].std(axis=0)
     body = [int(i) for i in np.argsort(spread)[::-1][:3]]
     finger = JOINT_NAMES.index(HAND_JOINT_NAMES[0])

@@ -151,7 +151,10 @@ def test_online_pb_recognizes_the_style():
     state_normalizer = Normalizer.Fit(np.concatenate(states), 1e-2)
     command_normalizer = Normalizer.Fit(np.concatenate(commands), 1e-2)
     sequences = MakeSequences(states, commands, state_normalizer, command_normalizer)
-    config = TrainConfig(pblstm=SMALL, epochs=250, lr=3e-3, pb_lr=3e-2, batch=8, seq_length=30, input_noise=0.0)
+    # Plain teacher forcing (no observation hold): the PB alone must tell the styles apart.
+    config = TrainConfig(
+        pblstm=SMALL, epochs=250, lr=3e-3, pb_lr=3e-2, batch=8, seq_length=30, input_noise=0.0, state_hold=0.0
+    )
     torch.set_num_threads(1)
     pblstm, _ = TrainPBLSTM(sequences, config, progress=False)
     run = Run(autoencoder, pblstm, state_normalizer, command_normalizer, 100.0, 10.0)
