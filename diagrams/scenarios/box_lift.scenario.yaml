@@ -24,3 +24,6 @@ controller:
   opg_com_weight: 30.0
   opg_joint_limits: {RLEG_JOINT3: [0.25, 1.0], LLEG_JOINT3: [0.25, 1.0]}
 task: box_lift
+# An autonomous run (wbil eval) lasts as long as a demonstration and its settling
+# (the 45 scripted demonstrations of seeds 0-44 end at 17.5-22.6 s).
+teleop: {autonomy_duration_s: 24.0}
