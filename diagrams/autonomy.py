@@ -58,7 +58,9 @@ def _DemonstrationStart(run: str) -> tuple[np.ndarray, float] | None:
     import json
     from pathlib import Path
 
-    path = Path(run) / "train_summary.json"
+    from wbil.learning.config import SUMMARY_FILE
+
+    path = Path(run) / SUMMARY_FILE
     if not path.is_file():
         return None
     summary = json.loads(path.read_text())

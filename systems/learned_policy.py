@@ -25,10 +25,11 @@ class LearnedPolicyParams:
     # Control period (s); the paper's policy runs at the camera rate, 10 Hz. Keep it equal
     # to the EpisodeRecorder's period: the network predicts one recorded step ahead.
     period: float = 0.1
-    # The command stays at q_initial until this time (s), then the policy starts from a
-    # fresh state: the robot first settles into the posture the demonstrations start
-    # from (their recordings begin after the pose generators have settled, with the
-    # head and legs where those put them, not in the station's reset pose).
+    # The command stays at q_initial until this time (s), then the policy starts from its
+    # initial state (u_0 = q_initial): the robot first settles into the posture the
+    # demonstrations start from (their recordings begin after the pose generators have
+    # settled, with the head and legs where those put them, not in the station's reset
+    # pose).
     start_time: float = 0.0
 
 
@@ -139,12 +140,11 @@ class LearnedPolicy(LeafSystem):
         # A camera hold that has not sampled a render yet holds an all-zero image (a
         # render is opaque: alpha 255). Wait for the first frame without stepping.
         camera_ready = bool(image.data[:, :, 3].any())
-        started = context.get_time() >= self._params.start_time - 1e-9
-        if started and previous.steps == 0 and self._params.start_time > 0:
-            self._policy.Reset(self._q_initial)
-        camera_ready = camera_ready and started
+        # Until start_time the command stays q_initial and the policy is not stepped (it
+        # is still as its initialization event reset it).
+        stepping = camera_ready and context.get_time() >= self._params.start_time - 1e-9
         held = True
-        if camera_ready:
+        if stepping:
             wrenches = np.stack([port.Eval(context) for port in self._wrench_ports])
             q_measured = self._q_measured_port.Eval(context)
             q_next = self._policy.Step(image.data[:, :, :3], wrenches, q_measured)
@@ -154,8 +154,8 @@ class LearnedPolicy(LeafSystem):
         status = PolicyStatus(
             step_ms=1e3 * (time.perf_counter() - start),
             pb=self._policy.pb,
-            steps=previous.steps + int(camera_ready),
-            held_count=previous.held_count + int(held and camera_ready),
+            steps=previous.steps + int(stepping),
+            held_count=previous.held_count + int(held and stepping),
             held=held,
             camera_ready=camera_ready,
             prediction_error=self._policy.prediction_error,

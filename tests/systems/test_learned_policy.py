@@ -122,6 +122,24 @@ def test_waits_for_the_first_camera_frame(run_dir, episode):
     np.testing.assert_allclose(dut.GetOutputPort("q_command").Eval(context), reference, rtol=1e-6, atol=1e-6)
 
 
+def test_holds_q_initial_until_its_start_time_then_starts_from_it(run_dir, episode):
+    # q_initial differs from the measured posture (a pose generator's command, not the
+    # balance controller's legs): the first step's u_0 is q_initial, not q_measured.
+    q_initial = episode.q_command[0].astype(float) + 0.05
+    dut = LearnedPolicy(LoadPolicy(run_dir), q_initial, LearnedPolicyParams(period=PERIOD, start_time=2 * PERIOD))
+    simulator, commands = _Simulate(dut, episode, ticks=4)
+    np.testing.assert_array_equal(commands[:2], np.tile(q_initial, (2, 1)))  # ticks at 0 and 0.1 s: held
+    status = dut.GetOutputPort("policy_status").Eval(simulator.get_context())
+    assert status.steps == 2 and status.held_count == 0 and status.camera_ready
+    reference = LoadPolicy(run_dir)
+    reference.Reset(q_initial)
+    for k in (2, 3):
+        expected = reference.Step(episode.image[k], episode.wrench[k], episode.q_measured[k])
+        np.testing.assert_allclose(commands[k], expected, rtol=1e-6, atol=1e-6)
+    other = LoadPolicy(run_dir)  # u_0 from q_measured instead: another command
+    assert not np.allclose(other.Step(episode.image[2], episode.wrench[2], episode.q_measured[2]), commands[2])
+
+
 def test_camera_errors(run_dir, episode):
     dut = LearnedPolicy(LoadPolicy(run_dir), episode.q_command[0].astype(float))
     simulator = Simulator(dut)
