@@ -31,14 +31,26 @@ class PoseGenerationSystems:
     opt_pose_generator: OptPoseGenerator
     high_freq_pose_generator: HighFreqPoseGenerator
 
+    def ConnectBalance(self, builder: DiagramBuilder, foot_step_commander, whole_body_controller):
+        """The balance layer's feedback into the pose generators: the Foot Step
+        Commander's contact mode to the OPG, the WholeBodyController's pelvis reference
+        to the HFPG (its arms are solved from where the base is being put)."""
+        builder.Connect(
+            foot_step_commander.GetOutputPort("contact_mode"), self.opt_pose_generator.GetInputPort("contact_mode")
+        )
+        builder.Connect(
+            whole_body_controller.GetOutputPort("pelvis_reference"),
+            self.high_freq_pose_generator.GetInputPort("pelvis_reference"),
+        )
+
 
 def AddPoseGeneration(
     builder: DiagramBuilder, station: Diagram, info: StationInfo, scenario: Scenario, operator_state_port, q_initial
 ) -> PoseGenerationSystems:
     """Adds TargetPoseGenerator, OptPoseGenerator and HighFreqPoseGenerator, fed by
     ``operator_state_port`` and the station's measured state. The caller connects
-    ``high_freq_pose_generator``'s ``q_command`` to the balance layer and the Foot Step
-    Commander's ``contact_mode`` back to the OPG (see ConnectContactMode)."""
+    ``high_freq_pose_generator``'s ``q_command`` to the balance layer and the balance
+    layer back (PoseGenerationSystems.ConnectBalance)."""
     config = scenario.controller
     tpg = builder.AddNamedSystem(
         "target_pose_generator", TargetPoseGenerator(TargetPoseGeneratorParams(period=1.0 / config.target_rate_hz))
@@ -62,14 +74,16 @@ def AddPoseGeneration(
     opg = builder.AddNamedSystem("opt_pose_generator", OptPoseGenerator(opg_params, q_initial, X_WPelvis))
     hfpg = builder.AddNamedSystem(
         "high_freq_pose_generator",
-        HighFreqPoseGenerator(HighFreqPoseGeneratorParams(period=1.0 / config.hfpg_rate_hz), q_initial),
+        HighFreqPoseGenerator(
+            HighFreqPoseGeneratorParams(period=1.0 / config.hfpg_rate_hz, arms_pelvis=config.hfpg_arms_pelvis),
+            q_initial,
+        ),
     )
     builder.Connect(operator_state_port, tpg.GetInputPort("operator_state"))
     builder.Connect(station.GetOutputPort("state"), tpg.GetInputPort("state"))
     builder.Connect(tpg.GetOutputPort("targets"), opg.GetInputPort("targets"))
     builder.Connect(tpg.GetOutputPort("targets"), hfpg.GetInputPort("targets"))
     builder.Connect(opg.GetOutputPort("pose_solution"), hfpg.GetInputPort("opg_solution"))
-    builder.Connect(station.GetOutputPort("state"), hfpg.GetInputPort("state"))
     return PoseGenerationSystems(tpg, opg, hfpg)
 
 

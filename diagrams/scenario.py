@@ -128,6 +128,11 @@ class ControllerConfig:
     # OPG's joint_limit_overrides (e.g. the knees of the box lift, kept out of the stand).
     opg_com_weight: float | None = None
     opg_joint_limits: dict[str, list[float]] = field(default_factory=dict)
+    # The pelvis the HFPG solves the arms from (HighFreqPoseGeneratorParams.arms_pelvis):
+    # "balance" (default: the hands hold their world targets wherever the balance
+    # controller puts the base) or "opg" (the hands move with the base, a compliance:
+    # the cloth task's, whose cloth snags on the cube; docs/opg.md).
+    hfpg_arms_pelvis: str = "balance"
 
 
 @dataclass
@@ -276,6 +281,8 @@ def _Validate(scenario: Scenario, source: str):
         fail("controller.opg_com_weight", "must be positive")
     from wbil.models.jaxon import JOINT_NAMES
 
+    if controller.hfpg_arms_pelvis not in ("balance", "opg"):
+        fail("controller.hfpg_arms_pelvis", "must be 'balance' or 'opg'")
     for name, limits in controller.opg_joint_limits.items():
         if name not in JOINT_NAMES:
             fail(f"controller.opg_joint_limits.{name}", "unknown joint")

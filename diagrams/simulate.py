@@ -84,10 +84,10 @@ def MakeSimDiagram(
         )
         q0 = InitialJointPositions(info)
         pose = AddPoseGeneration(builder, station, info, scenario, operator.GetOutputPort("operator_state"), q0)
-        fsc, _ = AddBalanceController(
+        fsc, wbc = AddBalanceController(
             builder, station, info, scenario, pose.high_freq_pose_generator.GetOutputPort("q_command")
         )
-        builder.Connect(fsc.GetOutputPort("contact_mode"), pose.opt_pose_generator.GetInputPort("contact_mode"))
+        pose.ConnectBalance(builder, fsc, wbc)
     else:
         params = StandingControllerParams(period=1.0 / scenario.controller.rate_hz)
         controller = builder.AddNamedSystem(

@@ -134,7 +134,7 @@ def MakeTeleopDiagram(
     fsc, wbc = AddBalanceController(
         builder, station, info, scenario, pose.high_freq_pose_generator.GetOutputPort("q_command")
     )
-    builder.Connect(fsc.GetOutputPort("contact_mode"), pose.opt_pose_generator.GetInputPort("contact_mode"))
+    pose.ConnectBalance(builder, fsc, wbc)
     builder.Connect(fsc.GetOutputPort("contact_mode"), interface.GetInputPort("contact_mode"))
     if extend is not None:
         parts = {

@@ -111,14 +111,16 @@ class HighFreqPoseGeneratorParams:
     # OPG period; 0: none), so the legs move smoothly instead of jumping every 0.1 s
     # (a jump of the pelvis target asks for accelerations beyond g: the feet unload).
     opg_blend_time: float = 0.1
-    # Solve the arms from the measured pelvis (input ``state``, when connected) rather
-    # than the OPG's: the hands track their world targets even where the balance
-    # controller moves the base away from the OPG's plan. Off by default: in the
-    # reach_and_step loop it brings the hand error from 5-6 cm to 1.8 cm RMS, but the
-    # robot then leaves the ground for a few tens of ms at the start of the reach (not
-    # understood yet); with the 0.2 s filter below the error is 4.5 cm and the hop stays.
-    hands_in_measured_pelvis: bool = False
-    measured_pelvis_time_constant: float = 0.2
+    # The pelvis the arms are solved from: "balance" (default), the balance
+    # controller's (the ``pelvis_reference`` input, the WholeBodyController's leg-IK
+    # pelvis, when connected; else the OPG's), or "opg", the OPG's plan. The balance
+    # controller moves the base away from the OPG's plan (it shifts the COM over a foot
+    # in a second while the OPG's plan jumps; its COM and height filters lag a fast
+    # squat), and the hands, solved in the OPG's pelvis frame, moved with it: 5-7 cm RMS
+    # in reach_and_step; from the balance pelvis 1.7-1.8 cm. (The measured pelvis, tried
+    # before, answered the base's sway and shook the robot off its feet at 30 Hz; the
+    # balance controller's has no sway and no sensor noise.)
+    arms_pelvis: str = "balance"
     # SNOPT settings (measured with diagrams/bench_hfpg.py).
     major_optimality_tolerance: float = 1e-3
     major_iterations_limit: int = 60
@@ -182,8 +184,6 @@ class _HfpgState:
     blend_start: float = 0.0
     blend_stamp: float | None = None
     blend_to: tuple | None = None
-    # The low-passed measured pelvis pose (hands_in_measured_pelvis).
-    pelvis_filtered: RigidTransform | None = None
 
     def __deepcopy__(self, memo):
         # Drake copies abstract state on every update; updates replace members and
@@ -216,6 +216,7 @@ class HighFreqPoseGenerator(LeafSystem):
         - targets
         - opg_solution
         - q_fingers_commanded (optional)
+        - pelvis_reference (optional)
         output_ports:
         - q_command
         - status
@@ -223,7 +224,12 @@ class HighFreqPoseGenerator(LeafSystem):
     ``targets`` is the TargetPoseGenerator's EndEffectorTargets (its hands and
     ``R_WHead``, the orientation target of ``HEAD_BODY``'s frame), ``opg_solution`` the OPG's
     PoseSolution (legs, floating base, the upper-body posture to stay near),
-    ``q_fingers_commanded`` the 12 finger angles in wbil's finger order.
+    ``q_fingers_commanded`` the 12 finger angles in wbil's finger order,
+    ``pelvis_reference`` the pelvis pose (quaternion wxyz, position) the balance
+    controller is putting the base at (the WholeBodyController's port of that name):
+    with ``arms_pelvis`` "balance" the hand targets are expressed in that pelvis frame
+    rather than the OPG's, so the hands keep their world targets wherever the balance
+    controller moves the base (unconnected or non-finite: the OPG's pelvis).
     ``q_command`` is the whole-body joint command (45, wbil joint order) for the
     WholeBodyController and the FootStepCommander, a zero-order hold of the last
     tick; ``status`` the PoseSolution of the last tick (solver status, solve_ms,
@@ -259,8 +265,7 @@ class HighFreqPoseGenerator(LeafSystem):
             [self._plant.GetJointByName(name, self._model).position_start() for name in UPPER_BODY_JOINT_NAMES]
         )
         self._fingers = np.array([JOINT_NAMES.index(name) for name in HAND_JOINT_NAMES])
-        # The private plant has its fingers welded: their limits come from the full robot,
-        # whose joint map also reads the pelvis from a measured robot state.
+        # The private plant has its fingers welded: their limits come from the full robot.
         self._robot_joints = RobotJoints(*MakeControllerPlant())
         self._finger_lower = self._robot_joints.lower[self._fingers]
         self._finger_upper = self._robot_joints.upper[self._fingers]
@@ -287,10 +292,9 @@ class HighFreqPoseGenerator(LeafSystem):
             name="opg_solution", model_value=AbstractValue.Make(PoseSolution())
         )
         self._q_fingers_port = self.DeclareVectorInputPort(name="q_fingers_commanded", size=len(HAND_JOINT_NAMES))
-        rj = self._robot_joints
-        self._state_port = self.DeclareVectorInputPort(
-            name="state", size=rj.num_model_positions + rj.num_model_velocities
-        )
+        if self._params.arms_pelvis not in ("balance", "opg"):
+            raise ValueError(f"arms_pelvis must be 'balance' or 'opg', got {self._params.arms_pelvis!r}")
+        self._pelvis_reference_port = self.DeclareVectorInputPort(name="pelvis_reference", size=7)
 
         initial = _HfpgState(
             q_upper=None,
@@ -402,25 +406,16 @@ class HighFreqPoseGenerator(LeafSystem):
         state.get_mutable_abstract_state(self._state_index).set_value(s)
         state.get_mutable_discrete_state(self._q_command_index).set_value(s.q_command)
 
-    def _SolvePelvis(self, context, s: _HfpgState, X_WPelvis_opg: RigidTransform) -> RigidTransform:
-        """The pelvis the arms are solved from: the measured one when ``state`` is
-        connected and ``hands_in_measured_pelvis`` is set (the hands then track their
-        world targets wherever the balance controller puts the base), else the OPG's."""
-        if not (self._params.hands_in_measured_pelvis and self._state_port.HasValue(context)):
+    def _SolvePelvis(self, context, X_WPelvis_opg: RigidTransform) -> RigidTransform:
+        """The pelvis the arms are solved from (``arms_pelvis``): the balance controller's
+        reference when connected, finite and chosen, else the OPG's."""
+        if self._params.arms_pelvis != "balance" or not self._pelvis_reference_port.HasValue(context):
             return X_WPelvis_opg
-        x = np.asarray(self._state_port.Eval(context), dtype=float)
-        q = x[self._robot_joints.floating_q_model]
-        if not _Finite(q) or np.linalg.norm(q[:4]) < 1e-6:
+        q = np.asarray(self._pelvis_reference_port.Eval(context), dtype=float)
+        norm = float(np.linalg.norm(q[:4]))
+        if not _Finite(q) or norm < 1e-6:
             return X_WPelvis_opg
-        X_measured = RigidTransform(Quaternion(q[:4] / np.linalg.norm(q[:4])), q[4:])
-        # Low-passed (measured_pelvis_time_constant): the arms answer the base's slow
-        # drift, not its sway (answering that at 30 Hz shook the robot off its feet).
-        if s.pelvis_filtered is None:
-            s.pelvis_filtered = X_measured
-        else:
-            a = min(1.0, self._params.period / max(self._params.measured_pelvis_time_constant, 1e-9))
-            s.pelvis_filtered = _Lerp(s.pelvis_filtered, X_measured, a)
-        return s.pelvis_filtered
+        return RigidTransform(Quaternion(q[:4] / norm), q[4:])
 
     def _Blend(self, s: _HfpgState, opg: PoseSolution, now: float):
         """The OPG posture blended toward its latest solution (updates the blend in s)."""
@@ -507,7 +502,7 @@ class HighFreqPoseGenerator(LeafSystem):
         if not all(_PoseIsFinite(X) for X in hands) or not _Finite(targets.R_WHead.matrix()):
             return Hold("holding: hand or head targets missing or not finite")
 
-        X_PW = self._SolvePelvis(context, s, X_WPelvis).inverse()
+        X_PW = self._SolvePelvis(context, X_WPelvis).inverse()
         X_PHands = [X_PW @ X for X in hands]
         R_PHead = X_PW.rotation() @ targets.R_WHead
         q_upper_opg = q_command[self._upper]

@@ -147,6 +147,12 @@ class OptPoseGeneratorParams:
     head_orientation_weight: float = 1.0
     # COM xy over the centre of the support feet (eq:com-tgt), small (1/m).
     com_weight: float = 10.0
+    # On one foot the COM target is where the WholeBodyController rests it: its
+    # com_offset_x (m) ahead of the stance sole's centre, held with this weight (1/m). The
+    # balance controller puts the COM there whatever the posture, so a plan that leaves it
+    # elsewhere (torque minimization put it 4-7 cm off) moves the whole body by as much.
+    single_support_com_offset_x: float = 0.02
+    single_support_com_weight: float = 300.0
     # --- statics
     # Force / moment balance (eq:force1, eq:moment2). The paper weights it 1000 on
     # newtons against 0.1 on torques: in effect a constraint, which is how it is imposed
@@ -335,8 +341,15 @@ class PoseProblem:
         contact_poses = {f: targets.X_W.get(f) or current.Pose(f) for f in self.contact_feet}
         self.cone.set_contacts([(f, X.rotation()) for f, X in contact_poses.items()])
         self.target_wrench.set_references(self.hand_references)
-        if contact_poses:
+        p = self.params
+        if len(contact_poses) == 1:
+            (X,) = contact_poses.values()
+            rest = SoleCenter(X) + X.rotation().matrix()[:2, 0] * p.single_support_com_offset_x
+            self.com_task.set_target(rest)
+            self.com_task.weights = np.full(2, p.single_support_com_weight)
+        elif contact_poses:
             self.com_task.set_target(np.mean([SoleCenter(X) for X in contact_poses.values()], axis=0))
+            self.com_task.weights = np.full(2, p.com_weight)
 
     # --- the terms in use
     @property

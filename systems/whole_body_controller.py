@@ -97,8 +97,8 @@ class WholeBodyControllerParams:
     """Args of WholeBodyController."""
 
     period: float = 0.002
-    # Largest speed (m/s) of the leg IK's pelvis height target, and the knee bend (rad)
-    # that a held foot's leg keeps at least (the pelvis is lowered as needed).
+    # The knee bend (rad) that a held foot's leg keeps at least (the pelvis is lowered as
+    # needed), and the largest speed (m/s) of that lowering.
     pelvis_height_rate: float = 0.15
     knee_min: float = 0.3
     # The whole-body model update (Jacobians, the legs' Gauss-Newton IK step, the contact
@@ -194,8 +194,8 @@ class _WbcState:
     hands_W: list | None = None
     # The commanded posture's COM relative to its feet (xy, see _DoubleCenter).
     com_commanded_offset: np.ndarray = field(default_factory=lambda: np.zeros(2))
-    # The rate-limited pelvis height target of the leg IK (m).
-    pelvis_z_target: float | None = None
+    # The knee cap's rate-limited lowering of the leg IK's pelvis height target (m, <= 0).
+    pelvis_cap_lowering: float | None = None
 
     def __deepcopy__(self, memo):
         # Drake copies abstract state with deepcopy on every update. The controller
@@ -364,6 +364,12 @@ class WholeBodyController(LeafSystem):
         self.DeclareVectorOutputPort("p_WZmp_measured", 3, self._CalcZmp, {self.xd_ticket()})
         self.DeclareVectorOutputPort("support_state", 2, self._CalcSupport, {self.xd_ticket()})
         self.DeclareVectorOutputPort("fell", 1, self._CalcFell, {self.xd_ticket()})
+        self.DeclareVectorOutputPort(
+            "pelvis_reference",
+            7,
+            self._CalcPelvisReference,
+            {self.abstract_state_ticket(self._state_index)},
+        )
         self.DeclareAbstractOutputPort(
             "status",
             alloc=lambda: AbstractValue.Make(WbcStatus()),
@@ -385,6 +391,12 @@ class WholeBodyController(LeafSystem):
 
     def _CalcFell(self, context, output):
         output.SetFromVector(context.get_discrete_state(self._estimates_index).value()[8:9])
+
+    def _CalcPelvisReference(self, context, output):
+        """The pelvis pose (quaternion wxyz, position) of the leg IK's model: where the
+        controller is putting the base, on the held feet (no sensor noise, no sway)."""
+        s: _WbcState = context.get_abstract_state(self._state_index).get_value()
+        output.SetFromVector(s.ik_q[self._joints.floating_q])
 
     def _CalcStatus(self, context, output):
         output.set_value(context.get_abstract_state(self._state_index).get_value().status)
@@ -784,13 +796,17 @@ class WholeBodyController(LeafSystem):
         pelvis_z = support_z + height
         # But no higher than every held foot's leg reaches with its knee bent at least
         # knee_min: the command lifts a foot before the Foot Step Commander switches, and
-        # a held foot's leg would otherwise straighten into the knee singularity. The
-        # target moves at most pelvis_height_rate, so the cap coming and going is smooth.
-        pelvis_z = min([pelvis_z] + [self._PelvisReach(ik, k, s.X_WFoot_held[k]) for k in range(2) if supports[k]])
-        if s.pelvis_z_target is not None:
+        # a held foot's leg would otherwise straighten into the knee singularity. Only the
+        # cap's lowering is rate limited (pelvis_height_rate), so the cap coming and going
+        # is smooth while the commanded height itself is followed without lag (a limit on
+        # the whole target left the pelvis 10 cm above the command in a 40 cm squat).
+        cap = min([pelvis_z] + [self._PelvisReach(ik, k, s.X_WFoot_held[k]) for k in range(2) if supports[k]])
+        lowering = cap - pelvis_z
+        if s.pelvis_cap_lowering is not None:
             step = p.pelvis_height_rate * p.period * max(1, p.model_update_divider)
-            pelvis_z = s.pelvis_z_target + float(np.clip(pelvis_z - s.pelvis_z_target, -step, step))
-        s.pelvis_z_target = pelvis_z
+            lowering = s.pelvis_cap_lowering + float(np.clip(lowering - s.pelvis_cap_lowering, -step, step))
+        s.pelvis_cap_lowering = lowering
+        pelvis_z = pelvis_z + lowering
 
         J, e, w = self._IkTerms(ik, targets, supports, c_target, yaw_R, pelvis_z)
         H = J.T @ (w[:, None] * J) + p.ik_damping * np.eye(J.shape[1])

@@ -17,3 +17,9 @@ objects:
     # grasp_hand: the hand welded to the grasp tab while it grasps (diagrams/grasp.py).
     options: {cloth: plates, grid: "6", grasp_hand: right}
 task: cloth
+# The HFPG solves the arms from the OPG's pelvis here: the hand then gives with the base
+# when the cloth snags on the cube. Held at its world target (the default, "balance"),
+# the hand pulled a snagged cloth with up to 950 N (seed 1), the balance controller
+# leaned back against it to its 12 cm limit, and when the cloth slipped free the robot
+# fell backward (seeds 1 and 3 of 0-5).
+controller: {hfpg_arms_pelvis: opg}

@@ -117,7 +117,8 @@ def _HandErrors(q_command, X_WPelvis, targets):
 def test_ports():
     dut = HighFreqPoseGenerator()
     names = [dut.get_input_port(i).get_name() for i in range(dut.num_input_ports())]
-    assert names == ["targets", "opg_solution", "q_fingers_commanded", "state"]
+    assert names == ["targets", "opg_solution", "q_fingers_commanded", "pelvis_reference"]
+    assert dut.GetInputPort("pelvis_reference").size() == 7
     assert dut.GetInputPort("q_fingers_commanded").size() == 12
     assert [dut.get_output_port(i).get_name() for i in range(dut.num_output_ports())] == ["q_command", "status"]
     # A vector port of the whole-body command, as the WholeBodyController and FootStepCommander take it.
@@ -390,23 +391,53 @@ def test_a_new_opg_posture_with_the_same_time_stamp_is_still_blended_in():
     assert q[knee] == pytest.approx(q_new[knee])
 
 
-def test_arms_can_be_solved_from_the_measured_pelvis():
-    """With hands_in_measured_pelvis, the hands reach their world targets from where the
-    pelvis really is (here 4 cm behind the OPG's), not from the OPG's pelvis."""
-    from wbil.models.jaxon import MakeControllerPlant, RobotJoints
-    from wbil.systems.high_freq_pose_generator import HighFreqPoseGeneratorParams
+def _PelvisVector(X: RigidTransform) -> np.ndarray:
+    quaternion = X.rotation().ToQuaternion()
+    return np.r_[quaternion.w(), quaternion.x(), quaternion.y(), quaternion.z(), X.translation()]
 
-    h = _Harness(HighFreqPoseGeneratorParams(hands_in_measured_pelvis=True, measured_pelvis_time_constant=0.0))
+
+X_BALANCE = RigidTransform(RollPitchYaw(0.0, 0.1, 0.65), X_WPELVIS.translation() + [-0.04, 0.03, -0.02])
+
+
+def test_arms_are_solved_from_the_balance_controllers_pelvis():
+    """By default the hands reach their world targets from where the balance controller
+    puts the pelvis (here 5 cm and 3 deg of yaw off the OPG's plan), not from the OPG's
+    pelvis; the legs and the rest of the command stay the OPG's."""
+    h = _Harness()
     h.opg = _Opg()
     h.targets = _TargetsFrom(_Reset())
-    plant, model = MakeControllerPlant()
-    joints = RobotJoints(plant, model)
-    X_measured = RigidTransform(X_WPELVIS.rotation(), X_WPELVIS.translation() + [-0.04, 0.0, 0.0])
-    q = joints.SetJointPositions(joints.ResetPositions(X_measured), _Reset())
-    x = np.concatenate([plant.GetPositionsFromArray(model, q), np.zeros(joints.num_model_velocities)])
-    h.dut.GetInputPort("state").FixValue(h.context, x)
+    h.dut.GetInputPort("pelvis_reference").FixValue(h.context, _PelvisVector(X_BALANCE))
     q_command = h.Tick(2)
-    position, _ = _HandErrors(q_command, X_measured, h.targets)
-    assert position.max() < 0.005, position  # reached from the measured pelvis
+    position, rotation = _HandErrors(q_command, X_BALANCE, h.targets)
+    assert position.max() < 0.005, position  # reached from the balance controller's pelvis
+    assert rotation.max() < 0.05, rotation
     position_opg, _ = _HandErrors(q_command, X_WPELVIS, h.targets)
-    assert position_opg.min() > 0.03  # and so 4 cm off from the OPG's
+    assert position_opg.min() > 0.03  # and so off from the OPG's pelvis
+    np.testing.assert_array_equal(q_command[LEG_AND_BASE], _Reset()[LEG_AND_BASE])
+
+
+@pytest.mark.parametrize("reference", [None, np.full(7, np.nan), np.zeros(7)])
+def test_without_a_usable_pelvis_reference_the_arms_use_the_opg_pelvis(reference):
+    h = _Harness()
+    h.opg = _Opg()
+    h.targets = _TargetsFrom(_Reset())
+    if reference is not None:
+        h.dut.GetInputPort("pelvis_reference").FixValue(h.context, reference)
+    q_command = h.Tick(2)
+    position, _ = _HandErrors(q_command, X_WPELVIS, h.targets)
+    assert position.max() < 0.005, position
+    assert h.Status().failures == 0
+
+
+def test_arms_pelvis_opg_ignores_the_reference():
+    h = _Harness(HighFreqPoseGeneratorParams(arms_pelvis="opg"))
+    h.opg = _Opg()
+    h.targets = _TargetsFrom(_Reset())
+    h.dut.GetInputPort("pelvis_reference").FixValue(h.context, _PelvisVector(X_BALANCE))
+    position, _ = _HandErrors(h.Tick(2), X_WPELVIS, h.targets)
+    assert position.max() < 0.005, position
+
+
+def test_an_unknown_arms_pelvis_is_refused():
+    with pytest.raises(ValueError, match="arms_pelvis"):
+        HighFreqPoseGenerator(HighFreqPoseGeneratorParams(arms_pelvis="measured"))

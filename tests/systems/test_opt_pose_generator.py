@@ -229,6 +229,27 @@ def test_single_support_carries_the_robot_on_the_left_foot(opg):
     assert abs(com[1] - x.Pose("left_foot").translation()[1]) < SOLE_Y[1]
 
 
+def test_on_one_foot_the_com_goes_where_the_balance_controller_rests_it(opg):
+    """On one foot the COM target is the WholeBodyController's rest point (its
+    com_offset_x ahead of the stance sole's centre), held closely, also with the
+    hands reaching forward (torque minimization alone put it 4-7 cm off)."""
+    from wbil.systems.whole_body_controller import WholeBodyControllerParams
+
+    assert opg.params.single_support_com_offset_x == WholeBodyControllerParams().com_offset_x
+    mode = ContactMode(mode=LEFT_SUPPORT)
+    solution = opg.InitialSolution()
+    for k in range(1, 11):
+        targets = Moved(opg, right_foot=[0.0, 0.0, 0.01 * k], right_hand=[0.02 * k, 0, 0], left_hand=[0.02 * k, 0, 0])
+        solution = opg.Solve(targets, mode, None, solution, iterations=3)
+    solution = opg.Solve(targets, mode, None, solution, iterations=100)
+    assert solution.success, solution.status
+    x = opg.ToConfiguration(solution)
+    X_foot = x.Pose("left_foot")
+    rest = (X_foot @ np.array([np.mean(SOLE_X) + opg.params.single_support_com_offset_x, np.mean(SOLE_Y), 0.0]))[:2]
+    assert np.linalg.norm(x.Com()[:2] - rest) < 0.005
+    assert HandError(opg, solution, targets) < 0.01
+
+
 @pytest.mark.parametrize("solver", ["snopt", "ipopt"])
 @pytest.mark.parametrize("posture", ["standing", "box_lift", "squat"])
 def test_nlp_solvers_converge(opg, solver, posture):

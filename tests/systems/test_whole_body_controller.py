@@ -158,3 +158,47 @@ def test_between_model_updates_the_legs_follow_the_ik_com_sensitivity(standing):
     step_moved, _ = LegStep(c_target + delta)
     np.testing.assert_allclose(step_moved - step, gain @ delta, atol=1e-9)
     assert np.linalg.norm(gain @ delta) > 1e-3  # the COM target does move the legs
+
+
+def _PelvisReference(dut, context):
+    from pydrake.common.eigen_geometry import Quaternion
+    from pydrake.math import RigidTransform
+
+    q = np.asarray(dut.GetOutputPort("pelvis_reference").Eval(context))
+    assert abs(np.linalg.norm(q[:4]) - 1.0) < 1e-9
+    return RigidTransform(Quaternion(q[:4]), q[4:])
+
+
+def test_pelvis_reference_is_the_leg_ik_pelvis_standing_still(standing):
+    """Standing on the reset posture, the pelvis the controller is putting the base at
+    (its leg IK's) is the measured pelvis, to the IK's residual (millimetres)."""
+    joints, q0, x0 = standing
+    fsc = FootStepCommander(q_initial=q0)
+    mode = fsc.get_output_port().Eval(fsc.CreateDefaultContext())
+    dut = WholeBodyController(q0, x0)
+    context = _Fixed(dut, q0, x0, mode)
+    Simulator(dut, context).AdvanceTo(0.05)
+    X = _PelvisReference(dut, context)
+    plant_context = dut._plant.CreateDefaultContext()
+    dut._plant.SetPositionsAndVelocities(plant_context, x0)
+    X_measured = dut._pelvis.EvalPoseInWorld(plant_context)
+    assert np.linalg.norm(X.translation() - X_measured.translation()) < 0.005
+    assert (X.rotation().inverse() @ X_measured.rotation()).ToAngleAxis().angle() < 0.01
+
+
+def test_the_pelvis_follows_a_commanded_squat_without_a_rate_limit(standing):
+    """The commanded pelvis height is followed as fast as the command filter and the
+    leg IK allow: 0.3 s after an 8 cm lower posture is commanded the leg IK's pelvis is
+    within 5 mm of it (a 0.15 m/s limit on the whole height left it 3.5 cm above)."""
+    from wbil.models.jaxon import RESET_PELVIS_HEIGHT
+
+    joints, q0, x0 = standing
+    fsc = FootStepCommander(q_initial=q0)
+    mode = fsc.get_output_port().Eval(fsc.CreateDefaultContext())
+    q_low = joints.FromDict(ResetPosture(RESET_PELVIS_HEIGHT - 0.08), default=q0)
+    dut = WholeBodyController(q0, x0)
+    context = _Fixed(dut, q_low, x0, mode)
+    z0 = _PelvisReference(dut, context).translation()[2]
+    Simulator(dut, context).AdvanceTo(0.3)
+    drop = z0 - _PelvisReference(dut, context).translation()[2]
+    assert drop == pytest.approx(0.08, abs=0.005)
