@@ -249,8 +249,11 @@ def BoxLiftDemonstration(layout: TaskLayout, style: DemonstratorStyle) -> Script
 # grasping hand's side) and up it carries the tab, and how high above the table it lets go.
 CLOTH_APPROACH_ABOVE = 0.08
 CLOTH_GRASP_ABOVE = 0.015
-CLOTH_PULL_BACK = 0.19
-CLOTH_PULL_UP = 0.30
+# Back and up from the tab's rest place (m). Up high enough that the cloth hangs from
+# the hand clear of the cube's far side: at 0.30 m its far edge stayed on the table and
+# dragged against the cube (3 of seeds 0-5 ended covered, 0.2-0.5 uncovered).
+CLOTH_PULL_BACK = 0.22
+CLOTH_PULL_UP = 0.50
 CLOTH_ASIDE = 0.30
 CLOTH_DROP_ABOVE = 0.12
 

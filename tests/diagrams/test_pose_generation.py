@@ -59,3 +59,28 @@ def test_a_scenario_sets_its_tasks_opg_weight_and_joint_ranges():
     params = Opg("name: plain")
     assert params.com_weight == defaults.com_weight
     assert params.joint_limit_overrides == defaults.joint_limit_overrides
+
+
+def test_a_scenario_chooses_the_pelvis_the_hfpg_solves_the_arms_from():
+    from pydrake.systems.framework import DiagramBuilder
+    from wbil.diagrams.pose_generation import AddPoseGeneration
+    from wbil.diagrams.scenario import LoadScenario, LoadScenarioFromString, ScenarioError
+    from wbil.diagrams.station import InitialJointPositions, MakeStation
+    from wbil.systems.scripted_operator import ReachAndStepScript, ScriptedOperator
+
+    def Hfpg(scenario):
+        builder = DiagramBuilder()
+        station, info = MakeStation(scenario)
+        builder.AddSystem(station)
+        operator = builder.AddSystem(ScriptedOperator(ReachAndStepScript()))
+        pose = AddPoseGeneration(
+            builder, station, info, scenario, operator.GetOutputPort("operator_state"), InitialJointPositions(info)
+        )
+        return pose.high_freq_pose_generator.params
+
+    assert Hfpg(LoadScenarioFromString("name: plain\ncamera: {enabled: false}")).arms_pelvis == "balance"
+    assert LoadScenario("cloth").controller.hfpg_arms_pelvis == "opg"
+    scenario = LoadScenarioFromString("camera: {enabled: false}\ncontroller: {hfpg_arms_pelvis: opg}")
+    assert Hfpg(scenario).arms_pelvis == "opg"
+    with pytest.raises(ScenarioError, match="hfpg_arms_pelvis"):
+        LoadScenarioFromString("controller: {hfpg_arms_pelvis: measured}")
