@@ -133,10 +133,24 @@ def teleop(
     lcm_url: str | None = typer.Option(None, help="LCM URL for --operator lcm (default: udpm multicast on this host)"),
     save_operator: str | None = typer.Option(None, help="save the operator stream to this .npz (for replay:PATH)"),
     no_camera: bool = typer.Option(False, "--no-camera", help="run without the head camera (faster)"),
+    episodes: int | None = typer.Option(
+        None, help="scripted: run this many seeds (seed, seed + 1, ...; seed default 0) and report the success count"
+    ),
+    workers: int = typer.Option(1, help="with --episodes: parallel worker processes"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object with the results"),
 ):
     """Teleoperate a task through the paper's pipeline and report success and timing."""
     loaded = _LoadTaskScenario(task)
+    if episodes is not None:
+        if operator != "scripted" or meshcat or html or save_operator or duration is not None:
+            _Fail(
+                "--episodes runs the scripted demonstrator only "
+                "(no --operator, --meshcat, --html, --save-operator, --duration)"
+            )
+        if episodes < 1 or workers < 1:
+            _Fail("--episodes and --workers must be at least 1")
+        _PrintResult(_TeleopEpisodes(task, loaded, episodes, seed or 0, workers, not no_camera, as_json), as_json)
+        return
     if duration is not None and not (duration > 0 and math.isfinite(duration)):
         _Fail(f"--duration must be a positive number of seconds, got {duration}")
     if no_camera:
@@ -252,6 +266,55 @@ def train(
     except (EpisodeError, ValueError, FileNotFoundError) as e:
         _Fail(str(e))
     _PrintResult(summary if as_json else {k: v for k, v in summary.items() if not isinstance(v, dict | list)}, as_json)
+
+
+def _TeleopWorker(job):
+    from wbil.diagrams.teleop import RunTeleop
+
+    task, seed, camera = job
+    try:
+        scenario = LoadScenario(task)
+        scenario.camera.enabled = scenario.camera.enabled and camera
+        result = RunTeleop(scenario, seed=seed)
+    except Exception as error:  # one failed run is reported, the others go on
+        return {"seed": seed, "success": False, "fell": False, "error": f"{type(error).__name__}: {error}"}
+    result.pop("hand_feedback_z_trace_N", None)
+    return result
+
+
+def _TeleopEpisodes(task: str, loaded, episodes: int, seed: int, workers: int, camera: bool, as_json: bool) -> dict:
+    """Scripted teleoperation of ``episodes`` seeded layouts: the success count (issue 5's
+    figure), falls, and each run's outcome, metrics, hand tracking and timing."""
+    import time
+
+    from wbil.diagrams.collect import RunSeeds
+
+    start = time.perf_counter()
+    jobs = [(task, seed + k, camera) for k in range(episodes)]
+    runs = sorted(RunSeeds(_TeleopWorker, jobs, workers, not as_json), key=lambda r: r["seed"])
+    successes = sum(bool(r["success"]) for r in runs)
+    result = {
+        "task": loaded.task,
+        "operator": "scripted",
+        "camera": bool(loaded.camera.enabled and camera),
+        "episodes": episodes,
+        "seeds": [seed, seed + episodes - 1],
+        "successes": successes,
+        "success_rate": successes / episodes,
+        "falls": sum(bool(r.get("fell")) for r in runs),
+        "errors": [r for r in runs if "error" in r],
+        "wall_time_s": time.perf_counter() - start,
+        "runs": [
+            {
+                k: r.get(k)
+                for k in ("seed", "success", "fell", "fall_reason", "metrics", "hand_error_rms_m", "real_time_factor")
+            }
+            for r in runs
+        ],
+    }
+    if not as_json:
+        result = {k: v for k, v in result.items() if k != "runs"}
+    return result
 
 
 def _EvalWorker(job):

@@ -81,6 +81,30 @@ def test_teleop_bad_operator_is_a_clear_error():
 
 
 @pytest.mark.slow
+def test_teleop_episodes_reports_the_scripted_success_count():
+    result = _Run("teleop", "--task", "trash_can", "--episodes", "2", "--workers", "2", "--no-camera", "--json")
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert report["task"] == "trash_can" and report["episodes"] == 2 and report["seeds"] == [0, 1]
+    assert report["camera"] is False and report["errors"] == []
+    assert [run["seed"] for run in report["runs"]] == [0, 1]
+    assert report["successes"] == sum(run["success"] for run in report["runs"]) == 2
+    assert report["success_rate"] == 1.0 and report["falls"] == 0
+    for run in report["runs"]:
+        assert run["metrics"]["lid_max_deg"] > 45 and run["hand_error_rms_m"]["right_hand"] < 0.05
+
+
+def test_teleop_episodes_is_for_the_scripted_demonstrator_only():
+    for args, expected in (
+        (("teleop", "--episodes", "2", "--operator", "meshcat"), "scripted demonstrator only"),
+        (("teleop", "--episodes", "0"), "at least 1"),
+    ):
+        result = _Run(*args)
+        assert result.returncode == 2, result
+        assert expected in result.stderr
+
+
+@pytest.mark.slow
 def test_collect_records_loadable_episodes_and_a_kill_loses_only_the_one_in_progress(tmp_path):
     """A collection killed (SIGKILL) during its second episode leaves the first complete and
     loadable, with its video, and no trace of the second in the listing."""
