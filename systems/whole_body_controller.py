@@ -100,6 +100,11 @@ class WholeBodyControllerParams:
     # The knee bend (rad) that a held foot's leg keeps at least (the pelvis is lowered as
     # needed), and the largest speed (m/s) of that lowering.
     pelvis_height_rate: float = 0.15
+    # The largest speed (m/s) of the commanded pelvis height: above a 40 cm squat's
+    # 0.25 m/s, so the pose generators' squat is followed without lag, but the learned
+    # policy's 10 Hz steps are smoothed (unlimited, its box lift fell in 4 of 20 runs;
+    # limited with the knee cap at 0.15 m/s the squat lagged 10 cm).
+    pelvis_command_rate: float = 0.3
     knee_min: float = 0.3
     # The whole-body model update (Jacobians, the legs' Gauss-Newton IK step, the contact
     # QP) runs every ``model_update_divider`` ticks (100 Hz by default); the ticks between
@@ -196,6 +201,7 @@ class _WbcState:
     com_commanded_offset: np.ndarray = field(default_factory=lambda: np.zeros(2))
     # The knee cap's rate-limited lowering of the leg IK's pelvis height target (m, <= 0).
     pelvis_cap_lowering: float | None = None
+    pelvis_commanded: float | None = None
 
     def __deepcopy__(self, memo):
         # Drake copies abstract state with deepcopy on every update. The controller
@@ -794,12 +800,15 @@ class WholeBodyController(LeafSystem):
         height = max(X_PFeet[0].inverse().translation()[2], X_PFeet[1].inverse().translation()[2])
         support_z = np.mean([s.X_WFoot_held[k].translation()[2] for k in range(2) if supports[k]])
         pelvis_z = support_z + height
+        if s.pelvis_commanded is not None:
+            step = p.pelvis_command_rate * p.period * max(1, p.model_update_divider)
+            pelvis_z = s.pelvis_commanded + float(np.clip(pelvis_z - s.pelvis_commanded, -step, step))
+        s.pelvis_commanded = pelvis_z
         # But no higher than every held foot's leg reaches with its knee bent at least
         # knee_min: the command lifts a foot before the Foot Step Commander switches, and
-        # a held foot's leg would otherwise straighten into the knee singularity. Only the
-        # cap's lowering is rate limited (pelvis_height_rate), so the cap coming and going
-        # is smooth while the commanded height itself is followed without lag (a limit on
-        # the whole target left the pelvis 10 cm above the command in a 40 cm squat).
+        # a held foot's leg would otherwise straighten into the knee singularity. The
+        # cap's lowering is rate limited (pelvis_height_rate) so that the cap coming and
+        # going is smooth; the commanded height above has its own, faster, limit.
         cap = min([pelvis_z] + [self._PelvisReach(ik, k, s.X_WFoot_held[k]) for k in range(2) if supports[k]])
         lowering = cap - pelvis_z
         if s.pelvis_cap_lowering is not None:

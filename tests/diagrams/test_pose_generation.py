@@ -26,7 +26,7 @@ def test_reach_down_then_stand_on_one_foot_through_the_pose_generators():
     assert result["mode_switches"] == 2  # to one leg and back
     assert result["single_support_s"] > 2.0
     assert result["opg_failures"] == 0 and result["hfpg_failures"] == 0
-    # The goal is < 2 cm RMS (measured 1.7 / 1.8 cm, `wbil sim --scenario reach_and_step
+    # The goal is < 2 cm RMS (measured 1.73 / 1.84 cm, `wbil sim --scenario reach_and_step
     # --json`, docs/opg.md); the bound leaves a margin for solver versions.
     for hand, error in result["hand_error_rms_m"].items():
         assert error < 0.025, hand

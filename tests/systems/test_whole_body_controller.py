@@ -186,10 +186,12 @@ def test_pelvis_reference_is_the_leg_ik_pelvis_standing_still(standing):
     assert (X.rotation().inverse() @ X_measured.rotation()).ToAngleAxis().angle() < 0.01
 
 
-def test_the_pelvis_follows_a_commanded_squat_without_a_rate_limit(standing):
-    """The commanded pelvis height is followed as fast as the command filter and the
-    leg IK allow: 0.3 s after an 8 cm lower posture is commanded the leg IK's pelvis is
-    within 5 mm of it (a 0.15 m/s limit on the whole height left it 3.5 cm above)."""
+def test_the_pelvis_follows_a_commanded_squat_at_the_command_rate(standing):
+    """The commanded pelvis height is followed at up to pelvis_command_rate (0.3 m/s,
+    faster than a teleoperated squat): an 8 cm lower posture commanded at once is within
+    5 mm 0.5 s later (the knee cap's 0.15 m/s limit, once applied to the whole height,
+    left it 3.5 cm above after 0.3 s), and 0.1 s after the step it has not gone down
+    faster than the rate."""
     from wbil.models.jaxon import RESET_PELVIS_HEIGHT
 
     joints, q0, x0 = standing
@@ -199,6 +201,9 @@ def test_the_pelvis_follows_a_commanded_squat_without_a_rate_limit(standing):
     dut = WholeBodyController(q0, x0)
     context = _Fixed(dut, q_low, x0, mode)
     z0 = _PelvisReference(dut, context).translation()[2]
-    Simulator(dut, context).AdvanceTo(0.3)
+    simulator = Simulator(dut, context)
+    simulator.AdvanceTo(0.1)
+    assert z0 - _PelvisReference(dut, context).translation()[2] <= dut.params.pelvis_command_rate * 0.1 + 0.002
+    simulator.AdvanceTo(0.5)
     drop = z0 - _PelvisReference(dut, context).translation()[2]
     assert drop == pytest.approx(0.08, abs=0.005)
