@@ -292,28 +292,29 @@ def _TeleopEpisodes(task: str, loaded, episodes: int, seed: int, workers: int, c
     start = time.perf_counter()
     jobs = [(task, seed + k, camera) for k in range(episodes)]
     runs = sorted(RunSeeds(_TeleopWorker, jobs, workers, not as_json), key=lambda r: r["seed"])
+    header = {"task": loaded.task, "operator": "scripted", "camera": bool(loaded.camera.enabled and camera)}
+    result = _SeedsSummary(header, runs, seed, episodes, "hand_error_rms_m", as_json)
+    result["wall_time_s"] = time.perf_counter() - start
+    return result
+
+
+def _SeedsSummary(header: dict, runs: list, seed: int, episodes: int, extra: str, as_json: bool) -> dict:
+    """The report of runs over seeded layouts (wbil teleop --episodes, wbil eval): ``header``,
+    the seeds, success count and rate, falls, errors, and (JSON only) each run's outcome,
+    metrics, ``extra`` and real-time factor."""
     successes = sum(bool(r["success"]) for r in runs)
     result = {
-        "task": loaded.task,
-        "operator": "scripted",
-        "camera": bool(loaded.camera.enabled and camera),
+        **header,
         "episodes": episodes,
         "seeds": [seed, seed + episodes - 1],
-        "successes": successes,
         "success_rate": successes / episodes,
+        "successes": successes,
         "falls": sum(bool(r.get("fell")) for r in runs),
         "errors": [r for r in runs if "error" in r],
-        "wall_time_s": time.perf_counter() - start,
-        "runs": [
-            {
-                k: r.get(k)
-                for k in ("seed", "success", "fell", "fall_reason", "metrics", "hand_error_rms_m", "real_time_factor")
-            }
-            for r in runs
-        ],
     }
-    if not as_json:
-        result = {k: v for k, v in result.items() if k != "runs"}
+    if as_json:
+        keys = ("seed", "success", "fell", "fall_reason", "metrics", extra, "real_time_factor")
+        result["runs"] = [{k: r.get(k) for k in keys} for r in runs]
     return result
 
 
@@ -367,28 +368,8 @@ def evaluate(
         _Fail("--record needs the head camera (camera.enabled: true)")
     jobs = [(task, seed + k, policy, baseline, data, duration, record) for k in range(episodes)]
     runs = sorted(RunSeeds(_EvalWorker, jobs, workers, not as_json, ray_address), key=lambda r: r["seed"])
-    successes = sum(bool(r["success"]) for r in runs)
-    result = {
-        "task": loaded.task,
-        "controller": baseline or "policy",
-        "policy": policy,
-        "episodes": episodes,
-        "seeds": [seed, seed + episodes - 1],
-        "success_rate": successes / episodes,
-        "successes": successes,
-        "falls": sum(bool(r.get("fell")) for r in runs),
-        "errors": [r for r in runs if "error" in r],
-        "runs": [
-            {
-                k: r.get(k)
-                for k in ("seed", "success", "fell", "fall_reason", "metrics", "timing_ms", "real_time_factor")
-            }
-            for r in runs
-        ],
-    }
-    if not as_json:
-        result = {k: v for k, v in result.items() if k != "runs"}
-    _PrintResult(result, as_json)
+    header = {"task": loaded.task, "controller": baseline or "policy", "policy": policy}
+    _PrintResult(_SeedsSummary(header, runs, seed, episodes, "timing_ms", as_json), as_json)
 
 
 @app.command()

@@ -199,9 +199,10 @@ class _WbcState:
     hands_W: list | None = None
     # The commanded posture's COM relative to its feet (xy, see _DoubleCenter).
     com_commanded_offset: np.ndarray = field(default_factory=lambda: np.zeros(2))
-    # The knee cap's rate-limited lowering of the leg IK's pelvis height target (m, <= 0).
-    pelvis_cap_lowering: float | None = None
+    # The leg IK's pelvis height target in two rate-limited parts: the commanded height
+    # (m) and the knee cap's lowering of it (m, <= 0).
     pelvis_commanded: float | None = None
+    pelvis_cap_lowering: float | None = None
 
     def __deepcopy__(self, memo):
         # Drake copies abstract state with deepcopy on every update. The controller
@@ -233,6 +234,13 @@ def _Moved(X: RigidTransform, X_held: RigidTransform, distance: float = 2e-4, an
         return True
     a, b = X.rotation().matrix(), X_held.rotation().matrix()
     return abs(math.atan2(a[1, 0], a[0, 0]) - math.atan2(b[1, 0], b[0, 0])) > angle
+
+
+def _Toward(previous: float | None, value: float, max_step: float) -> float:
+    """``value``, moved at most ``max_step`` from ``previous`` (``value`` itself at the start)."""
+    if previous is None:
+        return float(value)
+    return previous + min(max(value - previous, -max_step), max_step)
 
 
 def _MinimumJerk(s: float) -> float:
@@ -799,23 +807,16 @@ class WholeBodyController(LeafSystem):
         # (The pelvis origin's height in each commanded foot's frame.)
         height = max(X_PFeet[0].inverse().translation()[2], X_PFeet[1].inverse().translation()[2])
         support_z = np.mean([s.X_WFoot_held[k].translation()[2] for k in range(2) if supports[k]])
-        pelvis_z = support_z + height
-        if s.pelvis_commanded is not None:
-            step = p.pelvis_command_rate * p.period * max(1, p.model_update_divider)
-            pelvis_z = s.pelvis_commanded + float(np.clip(pelvis_z - s.pelvis_commanded, -step, step))
-        s.pelvis_commanded = pelvis_z
+        dt = p.period * max(1, p.model_update_divider)
+        pelvis_z = s.pelvis_commanded = _Toward(s.pelvis_commanded, support_z + height, p.pelvis_command_rate * dt)
         # But no higher than every held foot's leg reaches with its knee bent at least
         # knee_min: the command lifts a foot before the Foot Step Commander switches, and
         # a held foot's leg would otherwise straighten into the knee singularity. The
         # cap's lowering is rate limited (pelvis_height_rate) so that the cap coming and
         # going is smooth; the commanded height above has its own, faster, limit.
         cap = min([pelvis_z] + [self._PelvisReach(ik, k, s.X_WFoot_held[k]) for k in range(2) if supports[k]])
-        lowering = cap - pelvis_z
-        if s.pelvis_cap_lowering is not None:
-            step = p.pelvis_height_rate * p.period * max(1, p.model_update_divider)
-            lowering = s.pelvis_cap_lowering + float(np.clip(lowering - s.pelvis_cap_lowering, -step, step))
-        s.pelvis_cap_lowering = lowering
-        pelvis_z = pelvis_z + lowering
+        s.pelvis_cap_lowering = _Toward(s.pelvis_cap_lowering, cap - pelvis_z, p.pelvis_height_rate * dt)
+        pelvis_z = pelvis_z + s.pelvis_cap_lowering
 
         J, e, w = self._IkTerms(ik, targets, supports, c_target, yaw_R, pelvis_z)
         H = J.T @ (w[:, None] * J) + p.ik_damping * np.eye(J.shape[1])

@@ -32,24 +32,28 @@ def test_reach_down_then_stand_on_one_foot_through_the_pose_generators():
         assert error < 0.025, hand
 
 
-def test_a_scenario_sets_its_tasks_opg_weight_and_joint_ranges():
+def _PoseSystems(scenario):
+    """The pose generators AddPoseGeneration builds for ``scenario`` (station + operator)."""
     from pydrake.systems.framework import DiagramBuilder
     from wbil.diagrams.pose_generation import AddPoseGeneration
-    from wbil.diagrams.scenario import LoadScenarioFromString
     from wbil.diagrams.station import InitialJointPositions, MakeStation
-    from wbil.systems.opt_pose_generator import OptPoseGeneratorParams
     from wbil.systems.scripted_operator import ReachAndStepScript, ScriptedOperator
 
+    builder = DiagramBuilder()
+    station, info = MakeStation(scenario)
+    builder.AddSystem(station)
+    operator = builder.AddSystem(ScriptedOperator(ReachAndStepScript()))
+    return AddPoseGeneration(
+        builder, station, info, scenario, operator.GetOutputPort("operator_state"), InitialJointPositions(info)
+    )
+
+
+def test_a_scenario_sets_its_tasks_opg_weight_and_joint_ranges():
+    from wbil.diagrams.scenario import LoadScenarioFromString
+    from wbil.systems.opt_pose_generator import OptPoseGeneratorParams
+
     def Opg(text):
-        scenario = LoadScenarioFromString(text + "\ncamera: {enabled: false}")
-        builder = DiagramBuilder()
-        station, info = MakeStation(scenario)
-        builder.AddSystem(station)
-        operator = builder.AddSystem(ScriptedOperator(ReachAndStepScript()))
-        pose = AddPoseGeneration(
-            builder, station, info, scenario, operator.GetOutputPort("operator_state"), InitialJointPositions(info)
-        )
-        return pose.opt_pose_generator.params
+        return _PoseSystems(LoadScenarioFromString(text + "\ncamera: {enabled: false}")).opt_pose_generator.params
 
     defaults = OptPoseGeneratorParams()
     params = Opg("controller: {opg_com_weight: 30.0, opg_joint_limits: {RLEG_JOINT3: [0.25, 1.0]}}")
@@ -62,21 +66,10 @@ def test_a_scenario_sets_its_tasks_opg_weight_and_joint_ranges():
 
 
 def test_a_scenario_chooses_the_pelvis_the_hfpg_solves_the_arms_from():
-    from pydrake.systems.framework import DiagramBuilder
-    from wbil.diagrams.pose_generation import AddPoseGeneration
     from wbil.diagrams.scenario import LoadScenario, LoadScenarioFromString, ScenarioError
-    from wbil.diagrams.station import InitialJointPositions, MakeStation
-    from wbil.systems.scripted_operator import ReachAndStepScript, ScriptedOperator
 
     def Hfpg(scenario):
-        builder = DiagramBuilder()
-        station, info = MakeStation(scenario)
-        builder.AddSystem(station)
-        operator = builder.AddSystem(ScriptedOperator(ReachAndStepScript()))
-        pose = AddPoseGeneration(
-            builder, station, info, scenario, operator.GetOutputPort("operator_state"), InitialJointPositions(info)
-        )
-        return pose.high_freq_pose_generator.params
+        return _PoseSystems(scenario).high_freq_pose_generator.params
 
     assert Hfpg(LoadScenarioFromString("name: plain\ncamera: {enabled: false}")).arms_pelvis == "balance"
     assert LoadScenario("cloth").controller.hfpg_arms_pelvis == "opg"
