@@ -55,6 +55,93 @@ def BenchLearnedPolicy(run_dir: str | None = None, steps: int = 200) -> dict:
     }
 
 
+def _StationAloneSecondsPerSecond(scenario, duration: float) -> float:
+    """Wall seconds per simulated second of the station alone: the plant (and its sensors)
+    stepped with constant inputs (PD to the initial posture, no feedforward), no camera."""
+    import dataclasses
+    import time
+
+    from wbil.diagrams.station import MakeStation
+
+    scenario = dataclasses.replace(scenario, camera=dataclasses.replace(scenario.camera, enabled=False))
+    station, info = MakeStation(scenario)
+    context = station.CreateDefaultContext()
+    plant = info.plant
+    q = plant.GetPositions(plant.GetMyContextFromRoot(context))
+    actuators = [plant.get_joint_actuator(i) for i in plant.GetJointActuatorIndices(info.robot)]
+    q_desired = np.array([q[a.joint().position_start()] for a in actuators])
+    station.GetInputPort("desired_state").FixValue(context, np.concatenate([q_desired, np.zeros(len(q_desired))]))
+    station.GetInputPort("actuation").FixValue(context, np.zeros(len(actuators)))
+    simulator = Simulator(station, context)
+    simulator.AdvanceTo(0.1)  # warm-up
+    start = time.perf_counter()
+    simulator.AdvanceTo(0.1 + duration)
+    return (time.perf_counter() - start) / duration
+
+
+def _CameraRenderMs(scenario, renders: int = 30) -> list[float]:
+    """Wall time (ms) of head-camera renders of the scenario's scene, the robot moving between them."""
+    import time
+
+    from wbil.diagrams.station import MakeStation
+
+    station, info = MakeStation(scenario)
+    context = station.CreateDefaultContext()
+    camera = station.GetSubsystemByName("head_camera")
+    camera_context = camera.GetMyContextFromRoot(context)
+    port = camera.color_image_output_port()
+    port.Eval(camera_context)  # the renderer's first-use set-up
+    plant = info.plant
+    plant_context = plant.GetMyContextFromRoot(context)
+    q = plant.GetPositions(plant_context)
+    times = []
+    for k in range(renders):
+        moved = q.copy()
+        moved[7:] += 1e-3 * (k + 1)  # every joint, so the poses differ
+        plant.SetPositions(plant_context, moved)
+        start = time.perf_counter()
+        port.Eval(camera_context)
+        times.append(1e3 * (time.perf_counter() - start))
+    return times
+
+
+def BenchRealTimeBudget(task: str = "trash_can", duration: float = 6.0, seed: int = 0) -> dict:
+    """Where the wall time of a scripted teleoperation of ``task`` goes (seconds of wall time
+    per simulated second; 1.0 is real time):
+
+    - ``rtf_total``: 1 / the real-time factor of the whole teleop diagram (camera on);
+    - ``rtf_station_alone``: the plant at its time step with its sensors, constant inputs, no camera;
+    - ``rtf_camera``: the head camera's render time (p50) times its rate;
+    - ``rtf_wbc`` / ``rtf_opg`` / ``rtf_hfpg``: each one's own measured step (p50) times its rate;
+    - ``rtf_rest``: the remainder (the other LeafSystems, the framework's event dispatch and
+      the copies of abstract state, the metrics sampling).
+    """
+    from wbil.diagrams.teleop import RunTeleop
+
+    scenario = LoadScenario(task)
+    if not scenario.camera.enabled:
+        raise ValueError(f"{task}: the real-time budget is measured with the camera on")
+    config = scenario.controller
+    run = RunTeleop(scenario, seed=seed, duration=duration)
+    timing = run["timing_ms"]
+    render_ms = float(np.percentile(_CameraRenderMs(scenario), 50))
+    budget = {
+        "rtf_task": scenario.name,
+        "rtf_real_time_factor": run["real_time_factor"],
+        "rtf_total": 1.0 / run["real_time_factor"],
+        "rtf_station_alone": _StationAloneSecondsPerSecond(scenario, duration=2.0),
+        "rtf_camera": render_ms * scenario.camera.rate_hz / 1e3,
+        "rtf_camera_render_ms_p50": render_ms,
+        "rtf_wbc": timing["wbc_p50"] * config.wbc_rate_hz / 1e3,
+        "rtf_opg": timing["opg_p50"] * config.opg_rate_hz / 1e3,
+        "rtf_hfpg": timing["hfpg_p50"] * config.hfpg_rate_hz / 1e3,
+        "rtf_plant_time_step_s": scenario.plant.time_step,
+    }
+    parts = ("station_alone", "camera", "wbc", "opg", "hfpg")
+    budget["rtf_rest"] = budget["rtf_total"] - sum(budget[f"rtf_{k}"] for k in parts)
+    return budget
+
+
 def RunBench(push: bool = False) -> dict:
     """The benchmark figures; with ``push``, also the largest survived pushes (slow)."""
     from wbil.diagrams.bench_hfpg import BenchHighFreqPoseGenerator

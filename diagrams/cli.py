@@ -391,12 +391,23 @@ def figures(
 @app.command()
 def bench(
     push: bool = typer.Option(False, "--push", help="also search the largest survived pelvis pushes (minutes)"),
+    rtf: str | None = typer.Option(
+        None, "--rtf", help="also split a scripted teleop run of this task into wall seconds per simulated second"
+    ),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object with the results"),
 ):
     """Time the components on realistic streams (keys <component>_<what>_ms_p50 / _p95)."""
-    from wbil.diagrams.bench import RunBench
+    from wbil.diagrams.bench import BenchRealTimeBudget, RunBench
 
-    _PrintResult(RunBench(push=push), as_json)
+    if rtf is not None:
+        try:
+            LoadScenario(rtf)
+        except ScenarioError as e:
+            _Fail(f"--rtf: {e}")
+    results = RunBench(push=push)
+    if rtf is not None:
+        results.update(BenchRealTimeBudget(rtf))
+    _PrintResult(results, as_json)
 
 
 @app.command()

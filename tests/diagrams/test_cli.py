@@ -68,6 +68,12 @@ def test_teleop_json_reports_task_timing_and_outcome():
         assert report["timing_ms"][key] > 0
 
 
+def test_bench_rtf_unknown_task_is_a_clear_error():
+    result = _Run("bench", "--rtf", "nope")
+    assert result.returncode == 2 and "--rtf" in result.stderr and "nope" in result.stderr
+    assert "Traceback" not in result.stderr
+
+
 def test_teleop_bad_operator_is_a_clear_error():
     for args, expected in (
         (("teleop", "--operator", "joystick"), "unknown operator 'joystick'"),
