@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 import time
+from dataclasses import dataclass
 
 import numpy as np
 from pydrake.geometry import Meshcat
@@ -229,6 +230,76 @@ def TraceBalance(scenario: Scenario, duration: float | None = None, every: float
     return trace
 
 
+@dataclass
+class MonitoredRun:
+    """What SimulateWithFallMonitor saw: the first fall (time, reason) and the wall time."""
+
+    fell: bool = False
+    fall_time: float | None = None
+    fall_reason: str = ""
+    wall_time: float = 0.0
+
+
+def SimulateWithFallMonitor(
+    simulator: Simulator,
+    diagram: Diagram,
+    info: StationInfo,
+    duration: float,
+    sample=None,
+    meshcat: Meshcat | None = None,
+    html_path: str | None = None,
+    progress: bool = False,
+) -> MonitoredRun:
+    """Advances an initialized ``simulator`` of a diagram with the station to ``duration``
+    in steps of ``MONITOR_PERIOD``; after each step calls ``sample(root)`` and checks for
+    a fall (FallMonitor: the first one is kept). With ``meshcat`` and ``html_path`` it
+    records the run and writes Meshcat's static HTML replay there; ``progress`` shows a
+    bar on stderr. The loop of ``wbil sim`` (RunSimulation) and of the task runs
+    (diagrams/tasks.py RunTask)."""
+    root = simulator.get_mutable_context()
+    station = diagram.GetSubsystemByName("station")
+    station_context = station.GetMyContextFromRoot(root)
+    plant_context = info.plant.GetMyContextFromRoot(root)
+    query_port = station.GetOutputPort("query_object")
+    falls = FallMonitor(info, query_port.Eval(station_context).inspector())
+    if meshcat is not None and html_path:
+        meshcat.StartRecording(set_visualizations_while_recording=True)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(
+            total=round(duration, 2), unit="sim s", file=sys.stderr, bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s"
+        )
+    run = MonitoredRun()
+    wall_start = time.perf_counter()
+    t = 0.0
+    while t < duration - 1e-9:
+        t = min(duration, t + MONITOR_PERIOD)
+        simulator.AdvanceTo(t)
+        if sample is not None:
+            sample(root)
+        if not run.fell:
+            height = info.plant.EvalBodyPoseInWorld(plant_context, info.joints.pelvis).translation()[2]
+            query = query_port.Eval(station_context)
+            if falls.Fell(height, query):
+                names = falls.GroundContacts(query)
+                run.fell, run.fall_time = True, t
+                run.fall_reason = f"{', '.join(names)} on the ground" if names else "pelvis too low"
+        if bar is not None:
+            bar.n = round(t, 2)
+            bar.refresh()
+    run.wall_time = time.perf_counter() - wall_start
+    if bar is not None:
+        bar.close()
+    if meshcat is not None and html_path:
+        meshcat.StopRecording()
+        meshcat.PublishRecording()
+        with open(html_path, "w") as f:
+            f.write(meshcat.StaticHtml())
+    return run
+
+
 def RunSimulation(
     scenario: Scenario,
     duration: float | None = None,
@@ -242,16 +313,9 @@ def RunSimulation(
     diagram, info = MakeSimDiagram(scenario, meshcat=meshcat, seed=seed)
     plant = info.plant
     context = diagram.CreateDefaultContext()
-    station = diagram.GetSubsystemByName("station")
-    station_context = station.GetMyContextFromRoot(context)
     plant_context = plant.GetMyContextFromRoot(context)
-    query_port = station.GetOutputPort("query_object")
-    monitor = FallMonitor(info, query_port.Eval(station_context).inspector())
     simulator = Simulator(diagram, context)
     simulator.Initialize()
-    if meshcat is not None and html_path:
-        meshcat.StartRecording(set_visualizations_while_recording=True)
-
     recorder = BalanceRecorder(diagram, info) if scenario.controller.kind in ("wbc", "pose") else None
     pose_recorder = None
     if scenario.controller.kind == "pose":
@@ -261,44 +325,17 @@ def RunSimulation(
     pelvis = info.joints.pelvis
     p_start = plant.EvalBodyPoseInWorld(plant_context, pelvis).translation().copy()
     heights = [p_start[2]]
-    fell, fall_time, fall_reason = False, None, ""
-    bar = None
-    if progress:
-        from tqdm import tqdm
 
-        bar = tqdm(
-            total=round(duration, 3), unit="sim s", file=sys.stderr, bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} s"
-        )
-    wall_start = time.perf_counter()
-    t = 0.0
-    while t < duration - 1e-9:
-        t = min(duration, t + MONITOR_PERIOD)
-        simulator.AdvanceTo(t)
-        height = plant.EvalBodyPoseInWorld(plant_context, pelvis).translation()[2]
-        heights.append(height)
+    def Sample(root):
+        heights.append(plant.EvalBodyPoseInWorld(plant_context, pelvis).translation()[2])
         if recorder is not None:
-            recorder.Sample(context, MONITOR_PERIOD)
+            recorder.Sample(root, MONITOR_PERIOD)
         if pose_recorder is not None:
-            pose_recorder.Sample(context)
-        if not fell:
-            query = query_port.Eval(station_context)
-            if monitor.Fell(height, query):
-                fell, fall_time = True, t
-                names = monitor.GroundContacts(query)
-                fall_reason = f"{', '.join(names)} on the ground" if names else "pelvis too low"
-        if bar is not None:
-            bar.n = round(t, 3)
-            bar.refresh()
-    wall = time.perf_counter() - wall_start
-    if bar is not None:
-        bar.close()
-    p_end = plant.EvalBodyPoseInWorld(plant_context, pelvis).translation()
-    if meshcat is not None and html_path:
-        meshcat.StopRecording()
-        meshcat.PublishRecording()
-        with open(html_path, "w") as f:
-            f.write(meshcat.StaticHtml())
+            pose_recorder.Sample(root)
 
+    run = SimulateWithFallMonitor(simulator, diagram, info, duration, Sample, meshcat, html_path, progress)
+    fell, fall_time, fall_reason, wall = run.fell, run.fall_time, run.fall_reason, run.wall_time
+    p_end = plant.EvalBodyPoseInWorld(plant_context, pelvis).translation()
     result = {
         "scenario": scenario.name,
         "seed": scenario.seed if seed is None else seed,

@@ -221,61 +221,26 @@ def RunTask(
     and metrics, falls, the real-time factor and the WBC's step time. Every
     ``MONITOR_PERIOD`` the task monitor and each of ``samplers`` (objects with
     ``Sample(root)``) sample the run."""
-    import sys
-    import time
-
-    from wbil.diagrams.simulate import MONITOR_PERIOD, FallMonitor
+    from wbil.diagrams.simulate import MONITOR_PERIOD, SimulateWithFallMonitor
 
     root = simulator.get_mutable_context()
     if realtime:
         simulator.set_target_realtime_rate(1.0)
-    station = diagram.GetSubsystemByName("station")
-    station_context = station.GetMyContextFromRoot(root)
-    plant_context = info.plant.GetMyContextFromRoot(root)
-    query_port = station.GetOutputPort("query_object")
-    falls = FallMonitor(info, query_port.Eval(station_context).inspector())
     monitor = MakeTaskMonitor(task, diagram, info)
     samplers = list(samplers) + monitor.Samplers(root)
     wbc = diagram.GetSubsystemByName("whole_body_controller")
+    wbc_context = wbc.GetMyContextFromRoot(root)
     simulator.Initialize()
-    if meshcat is not None and html_path:
-        meshcat.StartRecording(set_visualizations_while_recording=True)
     wbc_ms = []
-    fell, fall_time, fall_reason = False, None, ""
-    bar = None
-    if progress:
-        from tqdm import tqdm
 
-        bar = tqdm(
-            total=round(duration, 2), unit="sim s", file=sys.stderr, bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s"
-        )
-    wall_start = time.perf_counter()
-    t = 0.0
-    while t < duration - 1e-9:
-        t = min(duration, t + MONITOR_PERIOD)
-        simulator.AdvanceTo(t)
+    def Sample(root):
         monitor.Sample(root, MONITOR_PERIOD)
         for sampler in samplers:
             sampler.Sample(root)
-        wbc_ms.append(wbc.GetOutputPort("status").Eval(wbc.GetMyContextFromRoot(root)).step_ms)
-        if not fell:
-            height = info.plant.EvalBodyPoseInWorld(plant_context, info.joints.pelvis).translation()[2]
-            query = query_port.Eval(station_context)
-            if falls.Fell(height, query):
-                fell, fall_time = True, t
-                names = falls.GroundContacts(query)
-                fall_reason = f"{', '.join(names)} on the ground" if names else "pelvis too low"
-        if bar is not None:
-            bar.n = round(t, 2)
-            bar.refresh()
-    wall = time.perf_counter() - wall_start
-    if bar is not None:
-        bar.close()
-    if meshcat is not None and html_path:
-        meshcat.StopRecording()
-        meshcat.PublishRecording()
-        with open(html_path, "w") as f:
-            f.write(meshcat.StaticHtml())
+        wbc_ms.append(wbc.GetOutputPort("status").Eval(wbc_context).step_ms)
+
+    run = SimulateWithFallMonitor(simulator, diagram, info, duration, Sample, meshcat, html_path, progress)
+    fell, fall_time, fall_reason, wall = run.fell, run.fall_time, run.fall_reason, run.wall_time
     metrics = monitor.Metrics(root)
     wbc_p50, wbc_p95 = Percentiles(wbc_ms)
     return {
