@@ -23,3 +23,6 @@ task: cloth
 # leaned back against it to its 12 cm limit, and when the cloth slipped free the robot
 # fell backward (seeds 1 and 3 of 0-5).
 controller: {hfpg_arms_pelvis: opg}
+# An autonomous run (wbil eval) lasts as long as the slowest of the recorded
+# demonstrations (seeds 0-24: 18.9-24.5 s) and a little more.
+teleop: {autonomy_duration_s: 26.0}
