@@ -61,17 +61,14 @@ def _StationAloneSecondsPerSecond(scenario, duration: float) -> float:
     import dataclasses
     import time
 
-    from wbil.diagrams.station import MakeStation
+    from wbil.diagrams.station import InitialJointPositions, MakeStation
 
     scenario = dataclasses.replace(scenario, camera=dataclasses.replace(scenario.camera, enabled=False))
     station, info = MakeStation(scenario)
     context = station.CreateDefaultContext()
-    plant = info.plant
-    q = plant.GetPositions(plant.GetMyContextFromRoot(context))
-    actuators = [plant.get_joint_actuator(i) for i in plant.GetJointActuatorIndices(info.robot)]
-    q_desired = np.array([q[a.joint().position_start()] for a in actuators])
+    q_desired = InitialJointPositions(info)  # the actuators are in wbil's joint order (RobotJoints)
     station.GetInputPort("desired_state").FixValue(context, np.concatenate([q_desired, np.zeros(len(q_desired))]))
-    station.GetInputPort("actuation").FixValue(context, np.zeros(len(actuators)))
+    station.GetInputPort("actuation").FixValue(context, np.zeros(len(q_desired)))
     simulator = Simulator(station, context)
     simulator.AdvanceTo(0.1)  # warm-up
     start = time.perf_counter()
@@ -94,11 +91,11 @@ def _CameraRenderMs(scenario, renders: int = 30) -> list[float]:
     plant = info.plant
     plant_context = plant.GetMyContextFromRoot(context)
     q = plant.GetPositions(plant_context)
+    joints = info.joints
     times = []
     for k in range(renders):
-        moved = q.copy()
-        moved[7:] += 1e-3 * (k + 1)  # every joint, so the poses differ
-        plant.SetPositions(plant_context, moved)
+        # Every robot joint moves a little, so the poses differ between renders.
+        plant.SetPositions(plant_context, joints.SetJointPositions(q, joints.JointPositions(q) + 1e-3 * (k + 1)))
         start = time.perf_counter()
         port.Eval(camera_context)
         times.append(1e3 * (time.perf_counter() - start))
@@ -112,7 +109,8 @@ def BenchRealTimeBudget(task: str = "trash_can", duration: float = 6.0, seed: in
     - ``rtf_total``: 1 / the real-time factor of the whole teleop diagram (camera on);
     - ``rtf_station_alone``: the plant at its time step with its sensors, constant inputs, no camera;
     - ``rtf_camera``: the head camera's render time (p50) times its rate;
-    - ``rtf_wbc`` / ``rtf_opg`` / ``rtf_hfpg``: each one's own measured step (p50) times its rate;
+    - ``rtf_wbc`` / ``rtf_opg`` / ``rtf_hfpg``: each one's own measured step (p50, also
+      reported as ``rtf_<name>_step_ms_p50``) times its rate;
     - ``rtf_rest``: the remainder (the other LeafSystems, the framework's event dispatch and
       the copies of abstract state, the metrics sampling).
     """
@@ -135,6 +133,9 @@ def BenchRealTimeBudget(task: str = "trash_can", duration: float = 6.0, seed: in
         "rtf_wbc": timing["wbc_p50"] * config.wbc_rate_hz / 1e3,
         "rtf_opg": timing["opg_p50"] * config.opg_rate_hz / 1e3,
         "rtf_hfpg": timing["hfpg_p50"] * config.hfpg_rate_hz / 1e3,
+        "rtf_wbc_step_ms_p50": timing["wbc_p50"],
+        "rtf_opg_step_ms_p50": timing["opg_p50"],
+        "rtf_hfpg_step_ms_p50": timing["hfpg_p50"],
         "rtf_plant_time_step_s": scenario.plant.time_step,
     }
     parts = ("station_alone", "camera", "wbc", "opg", "hfpg")
