@@ -401,9 +401,11 @@ def bench(
 
     if rtf is not None:
         try:
-            LoadScenario(rtf)
+            budget_scenario = LoadScenario(rtf)
         except ScenarioError as e:
             _Fail(f"--rtf: {e}")
+        if not budget_scenario.task or not budget_scenario.camera.enabled:
+            _Fail(f"--rtf: scenario '{rtf}' needs a task and the head camera (the budget times a teleop run with it)")
     results = RunBench(push=push)
     if rtf is not None:
         results.update(BenchRealTimeBudget(rtf))

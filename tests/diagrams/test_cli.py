@@ -72,6 +72,8 @@ def test_bench_rtf_unknown_task_is_a_clear_error():
     result = _Run("bench", "--rtf", "nope")
     assert result.returncode == 2 and "--rtf" in result.stderr and "nope" in result.stderr
     assert "Traceback" not in result.stderr
+    result = _Run("bench", "--rtf", "stand")  # no task, no camera: refused before the benchmarks run
+    assert result.returncode == 2 and "head camera" in result.stderr and "Traceback" not in result.stderr
 
 
 def test_teleop_bad_operator_is_a_clear_error():
