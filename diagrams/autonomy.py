@@ -69,6 +69,30 @@ def _DemonstrationStart(run: str) -> tuple[np.ndarray, float] | None:
     return np.asarray(summary["start_command"], dtype=float), float(summary["start_time_s"])
 
 
+def AddLearnedPolicy(builder: DiagramBuilder, station: Diagram, info: StationInfo, run: str, policy_config=None):
+    """Adds the LearnedPolicy of training run ``run`` (named "learned_policy"), fed by the
+    station's head camera, wrenches and encoders; it holds the demonstrations' start
+    posture until their start time (train_summary.json). Returns the system (its
+    ``q_command`` port is the policy's command; ``.policy`` the loaded Policy)."""
+    from wbil.learning.policy import LoadPolicy
+    from wbil.systems.learned_policy import LearnedPolicy, LearnedPolicyParams
+
+    if not station.HasOutputPort("head_camera_rgb_image"):
+        raise ValueError("the learned policy needs the head camera (scenario camera.enabled: true)")
+    policy = LoadPolicy(run, policy_config) if policy_config is not None else LoadPolicy(run)
+    q_start, params = InitialJointPositions(info), LearnedPolicyParams()
+    start = _DemonstrationStart(run)
+    if start is not None:  # hold the demonstrations' start posture until their start time
+        q_start, params.start_time = start
+    learned = builder.AddNamedSystem("learned_policy", LearnedPolicy(policy, q_start, params))
+    builder.Connect(station.GetOutputPort("head_camera_rgb_image"), learned.GetInputPort("head_camera_rgb_image"))
+    for sensor in SENSORS:
+        name = f"{sensor}_wrench_measured"
+        builder.Connect(station.GetOutputPort(name), learned.GetInputPort(name))
+    builder.Connect(station.GetOutputPort("q_measured"), learned.GetInputPort("q_measured"))
+    return learned
+
+
 def MakeAutonomyDiagram(
     scenario: Scenario,
     run: str | None = None,
@@ -106,24 +130,10 @@ def MakeAutonomyDiagram(
     elif baseline is not None:
         raise ValueError(f"unknown baseline '{baseline}' (have: replay)")
     else:
-        from wbil.learning.policy import LoadPolicy
-        from wbil.systems.learned_policy import LearnedPolicy, LearnedPolicyParams
-
         if run is None:
             raise ValueError("the autonomy diagram needs a training run folder (wbil train --out RUN)")
-        if not station.HasOutputPort("head_camera_rgb_image"):
-            raise ValueError("the learned policy needs the head camera (scenario camera.enabled: true)")
-        policy = LoadPolicy(run, policy_config) if policy_config is not None else LoadPolicy(run)
-        q_start, params = q0, LearnedPolicyParams()
-        start = _DemonstrationStart(run)
-        if start is not None:  # hold the demonstrations' start posture until their start time
-            q_start, params.start_time = start
-        learned = builder.AddNamedSystem("learned_policy", LearnedPolicy(policy, q_start, params))
-        builder.Connect(station.GetOutputPort("head_camera_rgb_image"), learned.GetInputPort("head_camera_rgb_image"))
-        for sensor in SENSORS:
-            name = f"{sensor}_wrench_measured"
-            builder.Connect(station.GetOutputPort(name), learned.GetInputPort(name))
-        builder.Connect(station.GetOutputPort("q_measured"), learned.GetInputPort("q_measured"))
+        learned = AddLearnedPolicy(builder, station, info, run, policy_config)
+        policy = learned.policy
         command_port = learned.GetOutputPort("q_command")
         controller = "policy"
     fsc, _ = AddBalanceController(builder, station, info, scenario, command_port)

@@ -207,15 +207,25 @@ def collect(
     workers: int = typer.Option(1, help="parallel worker processes"),
     ray_address: str | None = typer.Option(None, help="run on a Ray cluster instead (needs the ray extra)"),
     no_video: bool = typer.Option(False, "--no-video", help="skip the MP4 of each episode's camera stream"),
+    policy: str | None = typer.Option(
+        None,
+        help="training run: record corrective episodes (DAgger) in which this policy drives "
+        "and the scripted demonstrator's command is the label",
+    ),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object with the summary"),
 ):
-    """Record scripted teleoperation demonstrations over randomized layouts (HDF5 + MP4 per episode)."""
+    """Record scripted teleoperation demonstrations over randomized layouts (HDF5 + MP4 per episode).
+
+    With --policy RUN the learned policy drives the robot and the demonstrator runs beside
+    it: each episode holds the executed command and the demonstrator's label (DAgger);
+    train on them with the demonstrations (wbil train --data DEMOS --data THIS)."""
     if episodes < 1 or workers < 1:
         _Fail("--episodes and --workers must be at least 1")
     loaded = _LoadTaskScenario(task)
     if not loaded.camera.enabled:
         _Fail(f"scenario '{loaded.name}': recording needs the head camera (camera.enabled: true)")
     from wbil.diagrams.collect import Collect
+    from wbil.learning.checkpoint import CheckpointError
 
     try:
         summary = Collect(
@@ -227,8 +237,9 @@ def collect(
             progress=not as_json,
             ray_address=ray_address,
             video=not no_video,
+            policy=policy,
         )
-    except (RuntimeError, ValueError) as e:
+    except (RuntimeError, ValueError, CheckpointError) as e:
         _Fail(str(e))
     if not as_json:
         summary = {k: v for k, v in summary.items() if k != "runs"}
@@ -237,7 +248,9 @@ def collect(
 
 @app.command()
 def train(
-    data: str = typer.Option(..., help="episode folder (wbil collect --out)"),
+    data: list[str] = typer.Option(  # noqa: B008 (typer reads its options from the defaults)
+        ..., help="episode folder (wbil collect --out); repeat to train on several (demonstrations, DAgger rounds)"
+    ),
     out: str = typer.Option(..., help="run folder for checkpoints, loss curves and plots"),
     budget: float | None = typer.Option(None, help="wall-clock budget in seconds (default: the config's)"),
     epochs: int | None = typer.Option(None, help="PB-LSTM epochs (default: the config's)"),
@@ -247,7 +260,8 @@ def train(
     ),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object with the summary"),
 ):
-    """Train the autoencoder and the PB-LSTM on the successful recorded demonstrations."""
+    """Train the autoencoder and the PB-LSTM on the successful recorded demonstrations
+    (and on the corrective episodes of wbil collect --policy that did not fall)."""
     from wbil.learning.config import TrainConfig
     from wbil.learning.episodes import EpisodeError
     from wbil.learning.train import Train

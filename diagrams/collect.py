@@ -25,13 +25,19 @@ from wbil.diagrams.scenario import LoadScenario
 def AddEpisodeRecorder(builder, parts, metadata, period: float = 0.1):
     """An EpisodeRecorder wired to the teleop diagram's ``parts`` (MakeTeleopDiagram ``extend``;
     ``parts["command"]``, if given, is the recorded joint command port instead of the HFPG's,
-    and ``parts["tablis_interface"]`` may be any system whose output is a TablisCommand)."""
+    ``parts["executed"]``, if given, the command the robot executed (a corrective episode:
+    Episode.q_executed), and ``parts["tablis_interface"]`` may be any system whose output
+    is a TablisCommand)."""
     from wbil.systems.episode_recorder import EpisodeRecorder, EpisodeRecorderParams
 
     station = parts["station"]
     if not station.HasOutputPort("head_camera_rgb_image"):
         raise ValueError("recording needs the head camera (scenario camera.enabled: true)")
-    recorder = builder.AddNamedSystem("episode_recorder", EpisodeRecorder(EpisodeRecorderParams(period), metadata))
+    executed = parts.get("executed")
+    params = EpisodeRecorderParams(period, record_executed=executed is not None)
+    recorder = builder.AddNamedSystem("episode_recorder", EpisodeRecorder(params, metadata))
+    if executed is not None:
+        builder.Connect(executed, recorder.GetInputPort("q_executed"))
     builder.Connect(station.GetOutputPort("head_camera_rgb_image"), recorder.GetInputPort("head_camera_rgb_image"))
     for sensor in ("right_wrist", "left_wrist", "right_ankle", "left_ankle"):
         name = f"{sensor}_wrench_measured"
@@ -66,26 +72,43 @@ def WriteEpisodeVideo(episode_path: Path, fps: float = 10.0) -> Path | None:
     return path
 
 
-def CollectOne(task: str, seed: int, out_dir: str, video: bool = True) -> dict:
-    """One recorded scripted teleoperation of ``task`` (a scenario name or path) with ``seed``."""
+def CollectOne(task: str, seed: int, out_dir: str, video: bool = True, policy: str | None = None) -> dict:
+    """One recorded scripted teleoperation of ``task`` (a scenario name or path) with ``seed``.
+
+    With ``policy`` (a training run folder) the episode is corrective (DAgger): the
+    learned policy drives the robot while the scripted demonstrator and the pose
+    generators run beside it on the same robot, and the episode stores both the
+    executed command (``q_executed``, the network's input) and the demonstrator's
+    command (``q_command``, the label). The run lasts the scenario's
+    ``teleop.autonomy_duration_s``, as an evaluation does."""
     from wbil.diagrams.teleop import RunTeleop
     from wbil.learning.episodes import EpisodeMetadata
 
     scenario = LoadScenario(task)
     holder = {}
+    operator = "scripted" if policy is None else "scripted+policy"
 
     def Extend(builder, parts):
-        metadata = EpisodeMetadata(task=scenario.task, scenario=scenario.name, seed=seed, operator="scripted")
+        metadata = EpisodeMetadata(task=scenario.task, scenario=scenario.name, seed=seed, operator=operator)
         holder["recorder"] = AddEpisodeRecorder(builder, parts, metadata)
 
     def OnBuilt(diagram, teleop, simulator):
         metadata = EpisodeMetadata(
-            task=scenario.task, scenario=scenario.name, seed=seed, operator=teleop.operator, style=teleop.style
+            task=scenario.task, scenario=scenario.name, seed=seed, operator=operator, style=teleop.style
         )
         holder["recorder"].SetMetadata(metadata)
 
+    driver, duration = None, None
+    if policy is not None:
+        from wbil.diagrams.autonomy import AddLearnedPolicy
+
+        def driver(builder, station, info):
+            return AddLearnedPolicy(builder, station, info, policy).GetOutputPort("q_command")
+
+        duration = scenario.teleop.autonomy_duration_s or scenario.duration_s
+
     start = time.perf_counter()
-    result = RunTeleop(scenario, seed=seed, extend=Extend, on_built=OnBuilt)
+    result = RunTeleop(scenario, seed=seed, extend=Extend, on_built=OnBuilt, driver=driver, duration=duration)
     result.pop("hand_feedback_z_trace_N", None)
     outcome = {"success": result["success"], "fell": result["fell"], "metrics": _JsonSafe(result["metrics"])}
     paths = holder["recorder"].Finish(out_dir, outcome)
@@ -115,9 +138,9 @@ def _JsonSafe(value):
 
 
 def _Worker(args):
-    task, seed, out_dir, video = args
+    task, seed, out_dir, video, policy = args
     try:
-        return CollectOne(task, seed, out_dir, video)
+        return CollectOne(task, seed, out_dir, video, policy)
     except Exception as error:  # a failed run is reported, the collection goes on
         return {
             "seed": seed,
@@ -180,13 +203,19 @@ def Collect(
     progress: bool = True,
     ray_address: str | None = None,
     video: bool = True,
+    policy: str | None = None,
 ) -> dict:
     """Records ``episodes`` scripted demonstrations of ``task`` with seeds ``seed``,
-    ``seed + 1``, ... into ``out``; returns a summary."""
+    ``seed + 1``, ... into ``out``; returns a summary. With ``policy`` (a training run)
+    the episodes are corrective: the policy drives, the demonstrator labels (CollectOne)."""
     Path(out).mkdir(parents=True, exist_ok=True)
     LoadScenario(task)  # fail early on a bad name
+    if policy is not None:
+        from wbil.learning.checkpoint import LoadRun
+
+        LoadRun(Path(policy))  # fail early on a missing or mismatched run
     start = time.perf_counter()
-    jobs = [(task, seed + k, str(out), video) for k in range(episodes)]
+    jobs = [(task, seed + k, str(out), video, policy) for k in range(episodes)]
     runs = sorted(RunSeeds(_Worker, jobs, workers, progress, ray_address), key=lambda r: r["seed"])
     from wbil.learning.episodes import RebuildIndex
 
@@ -194,6 +223,7 @@ def Collect(
     return {
         "task": task,
         "out": str(out),
+        "policy": policy,
         "episodes": episodes,
         "successes": sum(bool(r["success"]) for r in runs),
         "failures": sum(not r["success"] for r in runs),

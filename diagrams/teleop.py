@@ -76,6 +76,7 @@ def MakeTeleopDiagram(
     operator: str | TablisSource = "scripted",
     seed: int | None = None,
     extend=None,
+    driver=None,
 ) -> tuple[Diagram, TeleopInfo]:
     """The teleoperation diagram of ``scenario`` (named "teleop"); see the module doc.
 
@@ -86,7 +87,14 @@ def MakeTeleopDiagram(
         seed: the layout's and the demonstrator's seed (default: the scenario's).
         extend: ``extend(builder, parts)`` adds systems before the build (recorders);
             ``parts`` maps "station", "operator", "tablis_interface", "foot_step_commander",
-            "whole_body_controller", "high_freq_pose_generator" to the systems.
+            "whole_body_controller", "high_freq_pose_generator" to the systems (and
+            "executed" to the driver's command port, with a driver).
+        driver: ``driver(builder, station, info)`` adds a system that drives the robot in
+            the operator's place and returns its joint command port, which then feeds the
+            balance layer instead of the HFPG's command. The operator and pose generators
+            still run and their command is the label of what the robot should do (DAgger:
+            ``wbil collect --policy``). The operator then does not watch the robot (its
+            ``state`` input, the scripted demonstrators' visual servo, stays unconnected).
     """
     seed = scenario.seed if seed is None else int(seed)
     task = scenario.task
@@ -118,7 +126,10 @@ def MakeTeleopDiagram(
         name = f"{sensor}_wrench_measured"
         builder.Connect(station.GetOutputPort(name), interface.GetInputPort(name))
     builder.Connect(interface.GetOutputPort("feedback"), source.GetInputPort("feedback"))
-    if source.HasInputPort("state"):  # a demonstrator that watches the robot
+    if source.HasInputPort("state") and driver is None:  # a demonstrator that watches the robot
+        # (Not while another system drives: the demonstrator's visual servo corrects what its
+        # own command achieves; watching the policy's hands it winds up to its limit and
+        # its labels leave everything it demonstrated.)
         builder.Connect(station.GetOutputPort("state"), source.GetInputPort("state"))
 
     q0 = InitialJointPositions(info)
@@ -131,9 +142,9 @@ def MakeTeleopDiagram(
         pose.high_freq_pose_generator.GetInputPort("q_fingers_commanded"),
     )
     builder.Connect(interface.GetOutputPort("q_fingers_commanded"), pose.opt_pose_generator.GetInputPort("q_fingers"))
-    fsc, wbc = AddBalanceController(
-        builder, station, info, scenario, pose.high_freq_pose_generator.GetOutputPort("q_command")
-    )
+    executed = driver(builder, station, info) if driver is not None else None
+    command = executed if executed is not None else pose.high_freq_pose_generator.GetOutputPort("q_command")
+    fsc, wbc = AddBalanceController(builder, station, info, scenario, command)
     pose.ConnectBalance(builder, fsc, wbc)
     builder.Connect(fsc.GetOutputPort("contact_mode"), interface.GetInputPort("contact_mode"))
     if extend is not None:
@@ -145,6 +156,8 @@ def MakeTeleopDiagram(
             "whole_body_controller": wbc,
             "high_freq_pose_generator": pose.high_freq_pose_generator,
         }
+        if executed is not None:
+            parts["executed"] = executed
         extend(builder, parts)
     diagram = builder.Build()
     diagram.set_name("teleop")
@@ -165,13 +178,14 @@ def RunTeleop(
     on_built=None,
     extend=None,
     trace: bool = False,
+    driver=None,
 ) -> dict:
     """Runs a teleoperation of ``scenario.task`` and returns its results (JSON-ready):
     task, seed, success, fell, duration_s, real_time_factor, the task's metrics and
     per-component timing. A scripted operator runs to the end of its script plus
     ``teleop.settle_s``; other sources for ``duration`` (default: the scenario's).
 
-    ``extend`` is passed to MakeTeleopDiagram; ``on_built(diagram, teleop_info,
+    ``extend`` and ``driver`` are passed to MakeTeleopDiagram; ``on_built(diagram, teleop_info,
     simulator)`` is called before the run; with ``trace`` the result has ``trace``: time
     series (TeleopTrace) for plots; ``realtime`` paces the simulation at wall-clock rate (interactive and
     network operators)."""
@@ -180,7 +194,9 @@ def RunTeleop(
     from wbil.diagrams.simulate import MONITOR_PERIOD
     from wbil.diagrams.tasks import RunTask
 
-    diagram, teleop = MakeTeleopDiagram(scenario, meshcat=meshcat, operator=operator, seed=seed, extend=extend)
+    diagram, teleop = MakeTeleopDiagram(
+        scenario, meshcat=meshcat, operator=operator, seed=seed, extend=extend, driver=driver
+    )
     info = teleop.station
     if duration is None:
         duration = teleop.script_end_s + scenario.teleop.settle_s if teleop.script_end_s else scenario.duration_s

@@ -19,7 +19,8 @@ SUMMARY_FILE = "train_summary.json"
 
 # Batch keys of a training sequence batch (lerobot style: named constants).
 STATE = "state"  # s: image latent + scaled wrenches
-COMMAND = "command"  # u: whole-body joint command
+COMMAND = "command"  # u: whole-body joint command (the target u_t+1)
+COMMAND_INPUT = "command_input"  # the input u_t where it differs (a corrective episode's executed command)
 MASK = "mask"  # 1 where a time step is real data (sequences are padded to one length)
 DEMO_INDEX = "demo_index"  # row of the parametric bias table
 
@@ -125,6 +126,13 @@ class TrainConfig:
     # longer than that: without the rest a policy that had finished started the task
     # over (docs/learning.md).
     idle_end_steps: int = 30
+    # Corrective episodes (wbil collect --policy): the label u_t+1 is the demonstrator's
+    # command, which can lie far from the executed u_t (0.6 rad on a joint when the policy
+    # was off). Trained as is, the network would learn to jump there in one step, faster
+    # than any demonstration moved. With this set, each corrective target is taken from
+    # the executed u_t towards the label by at most the demonstrations' largest step of
+    # that joint (one 10 Hz step): correct at the demonstrator's own speed.
+    limit_corrective_steps: bool = True
     # Write the figures (loss_curves.png, reconstructions.png, open_loop.png).
     figures: bool = True
 

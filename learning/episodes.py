@@ -14,6 +14,9 @@ File ``episode_<NNNNNN>.h5`` (format version ``FORMAT_VERSION``):
       q_measured    (T, 45)         float32  joint encoders (rad), JOINT_NAMES order
       q_command     (T, 45)         float32  whole-body joint command incl. fingers (rad)
       contact_mode  (T,)            int8     CONTACT_MODE_CODES (0 double, 1 left, 2 right support)
+      q_executed    (T, 45)         float32  optional: the joint command the robot executed, when a
+                                             policy drove it and q_command is the demonstrator's label
+                                             (a corrective episode, ``wbil collect --policy``)
     attributes
       format_version, joint_names, sensor_names, contact_modes, task, scenario, seed,
       operator, success, fell, metrics_json, style_json, and ``complete`` (written last)
@@ -64,6 +67,8 @@ _DATASETS = (
     ("q_command", np.float32, (NUM_JOINTS,)),
     ("contact_mode", np.int8, ()),
 )
+# Optional datasets (absent in plain demonstrations).
+_OPTIONAL_DATASETS = (("q_executed", np.float32, (NUM_JOINTS,)),)
 
 
 class EpisodeError(Exception):
@@ -113,9 +118,18 @@ class Episode:
     sensor_names: tuple[str, ...] = SENSOR_NAMES
     # The number in the file name, set by WriteEpisode / LoadEpisode.
     episode_id: int | None = None
+    # (T, 45) float32 the command the robot executed, or None. Set in a corrective
+    # episode: a policy drove the robot (q_executed, the network's input u_t) while the
+    # demonstrator ran beside it (q_command, the label u_t+1), DAgger style.
+    q_executed: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.time.shape[0])
+
+    @property
+    def corrective(self) -> bool:
+        """A policy drove the robot; q_command is the demonstrator's label."""
+        return self.q_executed is not None
 
 
 def EpisodePath(directory: str | os.PathLike, episode_id: int) -> Path:
@@ -197,6 +211,9 @@ def _Validated(episode: Episode) -> dict[str, np.ndarray]:
         if name == "image" and value.ndim == 4 and value.shape[-1] == 4:
             value = value[..., :3]
         arrays[name] = np.ascontiguousarray(value, dtype=dtype)
+    for name, dtype, _ in _OPTIONAL_DATASETS:
+        if getattr(episode, name) is not None:
+            arrays[name] = np.ascontiguousarray(getattr(episode, name), dtype=dtype)
     _Check(arrays, "episode to write")
     if tuple(episode.joint_names) != tuple(JOINT_NAMES):
         raise ValueError("the episode's joint_names differ from wbil's JOINT_NAMES")
@@ -209,9 +226,9 @@ def _Check(arrays: dict[str, np.ndarray], where: str) -> None:
     length = arrays["time"].shape[0] if arrays["time"].ndim == 1 else -1
     if length < 2:
         raise EpisodeError(f"{where}: time must be (T,) with T >= 2, got shape {arrays['time'].shape}")
-    for name, dtype, shape in _DATASETS:
+    for name, dtype, shape in _DATASETS + _OPTIONAL_DATASETS:
         if name not in arrays:
-            continue  # images not read
+            continue  # images not read, optional datasets absent
         value = arrays[name]
         if value.shape != (length, *shape):
             raise EpisodeError(f"{where}: {name} has shape {value.shape}, expected {(length, *shape)}")
@@ -345,6 +362,9 @@ def LoadEpisode(path: str | os.PathLike, images: bool = True) -> Episode:
                 if name == "image" and not images:
                     continue
                 arrays[name] = f[name][...]
+            for name, _, _ in _OPTIONAL_DATASETS:
+                if name in f:
+                    arrays[name] = f[name][...]
             _Check(arrays, str(path))
             length = arrays["time"].shape[0]
             if not images:

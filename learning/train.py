@@ -5,10 +5,13 @@ Learning"):
 
 1. the autoencoder learns to compress every recorded 128x96 frame to 12 numbers;
 2. every frame is encoded, s_t = (latent, scaled wrenches) and u_t = q_command
-   are z-scored, and the PB-LSTM learns (s_{t+1}, u_{t+1}) = h(s_t, u_t, p_k) with
-   Adam on the MSE of the next-step prediction (teacher forcing, truncated BPTT
-   with the LSTM state carried across windows), each demonstration k with its
-   own parametric bias p_k, initialized to 0 and learned with the weights.
+   are z-scored (a corrective episode of ``wbil collect --policy``, where a policy
+   drove the robot, feeds its executed command q_executed as the input u_t and the
+   demonstrator's q_command as the target u_{t+1}: DAgger), and the PB-LSTM
+   learns (s_{t+1}, u_{t+1}) = h(s_t, u_t, p_k) with Adam on the MSE of the
+   next-step prediction (teacher forcing, truncated BPTT with the LSTM state
+   carried across windows), each demonstration k with its own parametric bias
+   p_k, initialized to 0 and learned with the weights.
 
 The run folder gets ``autoencoder.pt``, ``pblstm.pt``, ``train_summary.json`` and
 the figures ``loss_curves.png``, ``reconstructions.png``, ``open_loop.png`` and
@@ -31,6 +34,7 @@ from tqdm.auto import tqdm
 from wbil.learning.checkpoint import Run, SaveRun
 from wbil.learning.config import (
     COMMAND,
+    COMMAND_INPUT,
     DEMO_INDEX,
     MASK,
     STATE,
@@ -52,14 +56,20 @@ class Sequences:
     command: torch.Tensor
     mask: torch.Tensor
     lengths: list[int]
+    # (K, T_max, command_dim): the input u_t, where some sequences' inputs differ from
+    # their targets (corrective episodes); None: the inputs are ``command``.
+    command_input: torch.Tensor | None = None
 
     def Batch(self, demo_index: torch.Tensor, start: int, stop: int) -> dict[str, torch.Tensor]:
-        return {
+        batch = {
             STATE: self.state[demo_index, start:stop],
             COMMAND: self.command[demo_index, start:stop],
             MASK: self.mask[demo_index, start:stop],
             DEMO_INDEX: demo_index,
         }
+        if self.command_input is not None:
+            batch[COMMAND_INPUT] = self.command_input[demo_index, start:stop]
+        return batch
 
 
 def _Deadline(seconds: float | None) -> float:
@@ -75,24 +85,46 @@ def TrimIdleStart(episode: Episode, config: TrainConfig) -> Episode:
     if start == 0 or len(episode.time) - start < 2:
         return episode
     arrays = ("time", "image", "wrench", "q_measured", "q_command", "contact_mode")
+    if episode.q_executed is not None:
+        arrays += ("q_executed",)
     return dataclasses.replace(episode, **{name: getattr(episode, name)[start:] for name in arrays})
 
 
-def LoadTrainingEpisodes(data_dir: str | os.PathLike, config: TrainConfig) -> tuple[list[Episode], list[str]]:
-    """The successful episodes of ``data_dir`` and their file names."""
-    paths = ListEpisodes(data_dir, successful_only=True, strict=not config.skip_invalid_episodes)
+def _DataDirs(data_dir) -> list[Path]:
+    if isinstance(data_dir, str | os.PathLike):
+        return [Path(data_dir)]
+    dirs = [Path(d) for d in data_dir]
+    if not dirs:
+        raise ValueError("no episode folder given")
+    return dirs
+
+
+def LoadTrainingEpisodes(data_dir, config: TrainConfig) -> tuple[list[Episode], list[str]]:
+    """The training episodes of ``data_dir`` (a folder or a list of folders) and their
+    names (file names for one folder, "folder/file" for several).
+
+    Trained on: every successful demonstration, and every corrective episode
+    (Episode.corrective) in which the robot did not fall, successful or not: its label
+    is the demonstrator's, and the states a failing policy reached are the ones it must
+    learn to recover from. A fall ends the demonstrator's meaning."""
+    dirs = _DataDirs(data_dir)
     episodes, names = [], []
-    for path in paths:
-        try:
-            episode = LoadEpisode(path)
-        except EpisodeError:
-            if not config.skip_invalid_episodes:
-                raise
-            continue
-        episodes.append(TrimIdleStart(episode, config) if config.trim_idle_start else episode)
-        names.append(path.name)
+    for directory in dirs:
+        paths = ListEpisodes(directory, successful_only=False, strict=not config.skip_invalid_episodes)
+        for path in paths:
+            try:
+                episode = LoadEpisode(path, images=False)
+                if not (episode.success or (episode.corrective and not episode.fell)):
+                    continue
+                episode = LoadEpisode(path)
+            except EpisodeError:
+                if not config.skip_invalid_episodes:
+                    raise
+                continue
+            episodes.append(TrimIdleStart(episode, config) if config.trim_idle_start else episode)
+            names.append(path.name if len(dirs) == 1 else f"{directory.name}/{path.name}")
     if not episodes:
-        raise ValueError(f"no successful episodes in {data_dir}")
+        raise ValueError(f"no successful episodes in {', '.join(str(d) for d in dirs)}")
     return episodes, names
 
 
@@ -190,10 +222,47 @@ def PadIdleEnd(
     )
 
 
+def InputCommands(episodes: list[Episode]) -> list[np.ndarray] | None:
+    """The input u_t of every episode: q_executed for corrective episodes, q_command for
+    demonstrations; None when no episode is corrective (inputs = targets)."""
+    if not any(e.corrective for e in episodes):
+        return None
+    return [(e.q_executed if e.corrective else e.q_command).astype(np.float32) for e in episodes]
+
+
+# The least step a corrective target may take per joint (rad per 10 Hz step), so that a
+# joint the demonstrations held still (the box task's locked fingers) can still be
+# brought back when a policy moved it.
+MIN_CORRECTIVE_STEP = 0.02
+
+
+def DemonstrationMaxStep(episodes: list[Episode]) -> np.ndarray | None:
+    """The largest one-step change of each joint's command over the demonstrations (not the
+    corrective episodes), at least MIN_CORRECTIVE_STEP; None without demonstrations."""
+    demos = [e.q_command for e in episodes if not e.corrective and len(e) >= 2]
+    if not demos:
+        return None
+    largest = np.max(np.concatenate([np.abs(np.diff(q, axis=0)) for q in demos]), axis=0)
+    return np.maximum(largest, MIN_CORRECTIVE_STEP).astype(np.float32)
+
+
+def LimitCorrectiveSteps(targets: np.ndarray, inputs: np.ndarray, max_step: np.ndarray) -> np.ndarray:
+    """Targets u_t+1 moved from the input u_t towards the label by at most ``max_step`` per
+    joint (TrainConfig.limit_corrective_steps); the first row, never a target, is kept."""
+    limited = targets.copy()
+    limited[1:] = inputs[:-1] + np.clip(targets[1:] - inputs[:-1], -max_step, max_step)
+    return limited
+
+
 def MakeSequences(
-    states: list[np.ndarray], commands: list[np.ndarray], state_normalizer: Normalizer, command_normalizer: Normalizer
+    states: list[np.ndarray],
+    commands: list[np.ndarray],
+    state_normalizer: Normalizer,
+    command_normalizer: Normalizer,
+    input_commands: list[np.ndarray] | None = None,
 ) -> Sequences:
-    """Normalized, zero-padded sequences with their mask."""
+    """Normalized, zero-padded sequences with their mask; ``input_commands`` (normalized
+    with the commands' statistics) are the input u_t where they differ from the targets."""
     lengths = [len(s) for s in states]
     count, longest = len(states), max(lengths)
     state = torch.zeros(count, longest, states[0].shape[1])
@@ -203,7 +272,14 @@ def MakeSequences(
         state[k, : len(s)] = torch.from_numpy(state_normalizer.Normalize(s))
         command[k, : len(u)] = torch.from_numpy(command_normalizer.Normalize(u))
         mask[k, : len(s)] = 1.0
-    return Sequences(state, command, mask, lengths)
+    command_input = None
+    if input_commands is not None:
+        command_input = torch.zeros_like(command)
+        for k, u in enumerate(input_commands):
+            if len(u) != lengths[k]:
+                raise ValueError(f"sequence {k}: {len(u)} input commands for {lengths[k]} steps")
+            command_input[k, : len(u)] = torch.from_numpy(command_normalizer.Normalize(u))
+    return Sequences(state, command, mask, lengths, command_input)
 
 
 def _MaskedMse(prediction: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -222,11 +298,12 @@ def PBLSTMLoss(
     """Next-step MSE over a window (lerobot-style ``forward(batch) -> (loss, info)``).
 
     Inputs are steps [0, L-1) of the window, targets steps [1, L); the mask of the
-    target step weights it. Returns (loss, {"hidden": (h, c) after the window's
-    inputs, "state_loss", "command_loss"}).
+    target step weights it. The input u is ``batch[COMMAND_INPUT]`` where given (the
+    executed command of corrective episodes), else the command itself. Returns (loss,
+    {"hidden": (h, c) after the window's inputs, "state_loss", "command_loss"}).
     """
     state, command, mask = batch[STATE], batch[COMMAND], batch[MASK]
-    inputs_s, inputs_u = state[:, :-1], command[:, :-1]
+    inputs_s, inputs_u = state[:, :-1], batch.get(COMMAND_INPUT, command)[:, :-1]
     if state_hold > 0:
         # In a random share of the windows, hold the observed state from a random step on.
         count, length = inputs_s.shape[:2]
@@ -343,21 +420,20 @@ def TeacherForcedMse(model: PBLSTM, sequences: Sequences) -> float:
     return float(loss)
 
 
-def Train(
-    data_dir: str | os.PathLike, out_dir: str | os.PathLike, config: TrainConfig | None = None, progress: bool = True
-) -> dict:
-    """Trains the autoencoder and the PB-LSTM on the successful episodes of ``data_dir``
-    and writes the run folder ``out_dir``. Returns the summary (also ``train_summary.json``)."""
+def Train(data_dir, out_dir: str | os.PathLike, config: TrainConfig | None = None, progress: bool = True) -> dict:
+    """Trains the autoencoder and the PB-LSTM on the training episodes of ``data_dir`` (a
+    folder or a list of folders; LoadTrainingEpisodes) and writes the run folder
+    ``out_dir``. Returns the summary (also ``train_summary.json``)."""
     config = config or TrainConfig()
     threads = torch.get_num_threads()
     torch.set_num_threads(config.num_threads)
     try:
-        return _Train(Path(data_dir), Path(out_dir), config, progress)
+        return _Train(_DataDirs(data_dir), Path(out_dir), config, progress)
     finally:
         torch.set_num_threads(threads)
 
 
-def _Train(data_dir: Path, out_dir: Path, config: TrainConfig, progress: bool) -> dict:
+def _Train(data_dirs: list[Path], out_dir: Path, config: TrainConfig, progress: bool) -> dict:
     start = time.monotonic()
     budget_end = start + config.time_budget_s
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -365,7 +441,7 @@ def _Train(data_dir: Path, out_dir: Path, config: TrainConfig, progress: bool) -
     rng = np.random.default_rng(config.seed)
     timings = {}
 
-    episodes, names = LoadTrainingEpisodes(data_dir, config)
+    episodes, names = LoadTrainingEpisodes(data_dirs, config)
     frames = np.concatenate([e.image for e in episodes])
     offsets = np.cumsum([0] + [len(e) for e in episodes])
     for k, episode in enumerate(episodes):
@@ -390,8 +466,17 @@ def _Train(data_dir: Path, out_dir: Path, config: TrainConfig, progress: bool) -
     states, commands = StatesAndCommands(episodes, latents, config)
     state_normalizer = Normalizer.Fit(np.concatenate(states), config.std_floor)
     command_normalizer = Normalizer.Fit(np.concatenate(commands), config.std_floor)
+    inputs = InputCommands(episodes)
+    max_step = DemonstrationMaxStep(episodes) if config.limit_corrective_steps else None
+    if inputs is not None and max_step is not None:
+        commands = [
+            LimitCorrectiveSteps(u, x, max_step) if e.corrective else u
+            for e, u, x in zip(episodes, commands, inputs, strict=True)
+        ]
+    if inputs is not None:
+        _, inputs = PadIdleEnd(states, inputs, config.idle_end_steps)
     sequences = MakeSequences(
-        *PadIdleEnd(states, commands, config.idle_end_steps), state_normalizer, command_normalizer
+        *PadIdleEnd(states, commands, config.idle_end_steps), state_normalizer, command_normalizer, inputs
     )
     timings["encode_s"] = time.monotonic() - t
 
@@ -420,16 +505,19 @@ def _Train(data_dir: Path, out_dir: Path, config: TrainConfig, progress: bool) -
     timings["total_s"] = time.monotonic() - start
 
     pb = pblstm.pb.detach().numpy()
+    # The run starts as the demonstrations start (corrective episodes start where a policy was).
+    starts = [e for e in episodes if not e.corrective] or episodes
     summary = {
-        "data_dir": str(data_dir),
+        "data_dir": str(data_dirs[0]) if len(data_dirs) == 1 else [str(d) for d in data_dirs],
         "out_dir": str(out_dir),
         "num_episodes": len(episodes),
+        "num_corrective_episodes": sum(e.corrective for e in episodes),
         "num_frames": int(len(frames)),
         "episode_lengths": [len(e) for e in episodes],
         # Where the (trimmed) demonstrations start: the mean first joint command and its
         # mean time; an autonomous run holds that command until then (diagrams/autonomy.py).
-        "start_command": np.mean([e.q_command[0] for e in episodes], axis=0).tolist(),
-        "start_time_s": float(np.mean([e.time[0] for e in episodes])),
+        "start_command": np.mean([e.q_command[0] for e in starts], axis=0).tolist(),
+        "start_time_s": float(np.mean([e.time[0] for e in starts])),
         "autoencoder": {
             "epochs": ae_history["epochs"],
             "train_loss": ae_history["train_loss"],

@@ -31,6 +31,10 @@ class EpisodeRecorderParams:
 
     # Sampling period (s); the paper records at the camera rate, 10 Hz.
     period: float = 0.1
+    # Also record the joint command the robot executed (input port ``q_executed``), for
+    # corrective episodes in which a policy drives the robot and ``q_command`` is the
+    # demonstrator's label (Episode.q_executed).
+    record_executed: bool = False
 
 
 @dataclass
@@ -44,6 +48,7 @@ class _Buffer:
     q_measured: list = field(default_factory=list)
     q_command: list = field(default_factory=list)
     contact_mode: list = field(default_factory=list)
+    q_executed: list = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.time)
@@ -80,6 +85,7 @@ class EpisodeRecorder(LeafSystem):
         - q_command
         - contact_mode
         - tablis_command
+        - q_executed (with params.record_executed)
 
     Args:
         params: EpisodeRecorderParams.
@@ -104,6 +110,11 @@ class EpisodeRecorder(LeafSystem):
         )
         self._tablis_command_port = self.DeclareAbstractInputPort(
             name="tablis_command", model_value=AbstractValue.Make(TablisCommand())
+        )
+        self._q_executed_port = (
+            self.DeclareVectorInputPort(name="q_executed", size=len(JOINT_NAMES))
+            if self._params.record_executed
+            else None
         )
         self.DeclarePeriodicPublishEvent(period_sec=self._params.period, offset_sec=0.0, publish=self._Sample)
         self._closed: list[_Buffer] = []
@@ -171,6 +182,8 @@ class EpisodeRecorder(LeafSystem):
         buffer.q_measured.append(np.asarray(self._q_measured_port.Eval(context), dtype=np.float32))
         buffer.q_command.append(np.asarray(self._q_command_port.Eval(context), dtype=np.float32))
         buffer.contact_mode.append(CONTACT_MODE_CODES[self._contact_mode_port.Eval(context).mode])
+        if self._q_executed_port is not None:
+            buffer.q_executed.append(np.asarray(self._q_executed_port.Eval(context), dtype=np.float32))
 
     def Finish(self, directory: str | os.PathLike, outcome: dict) -> list[Path]:
         """Writes every closed episode (and the open one, closed at its last sample) into
@@ -199,6 +212,7 @@ class EpisodeRecorder(LeafSystem):
                 success=bool(outcome.get("success", False)),
                 fell=bool(outcome.get("fell", False)),
                 metrics=dict(outcome.get("metrics", {})),
+                q_executed=np.stack(buffer.q_executed) if self._q_executed_port is not None else None,
             )
             try:
                 paths.append(WriteEpisode(directory, episode))

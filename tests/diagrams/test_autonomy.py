@@ -53,3 +53,48 @@ def test_a_missing_checkpoint_is_a_clear_error(tmp_path):
 
     with pytest.raises(CheckpointError, match=str(tmp_path / "nothing")):
         MakeAutonomyDiagram(LoadScenario("trash_can"), str(tmp_path / "nothing"))
+
+
+def test_a_policy_drives_the_teleop_diagram_and_the_demonstrator_labels(tmp_path):
+    """DAgger wiring (wbil collect --policy): the learned policy's command feeds the balance
+    layer while the scripted operator and the pose generators run beside it; the recorded
+    episode holds the executed command and the HFPG's command as its label."""
+    from wbil.diagrams.autonomy import AddLearnedPolicy
+    from wbil.diagrams.collect import AddEpisodeRecorder
+    from wbil.diagrams.teleop import MakeTeleopDiagram
+    from wbil.learning.episodes import EpisodeMetadata, LoadEpisode
+
+    run = MakeUntrainedRun(tmp_path / "run")
+    holder = {}
+
+    def Driver(builder, station, info):
+        return AddLearnedPolicy(builder, station, info, str(run)).GetOutputPort("q_command")
+
+    def Extend(builder, parts):
+        holder["recorder"] = AddEpisodeRecorder(builder, parts, EpisodeMetadata(task="box_lift"))
+
+    diagram, _ = MakeTeleopDiagram(LoadScenario("box_lift"), seed=2, extend=Extend, driver=Driver)
+    simulator = Simulator(diagram)
+    root = simulator.get_context()
+
+    def Value(system_name, port, kind="output"):
+        system = diagram.GetSubsystemByName(system_name)
+        context = system.GetMyContextFromRoot(root)
+        if kind == "input":
+            return np.asarray(system.GetInputPort(port).Eval(context))
+        return np.asarray(system.GetOutputPort(port).Eval(context))
+
+    simulator.AdvanceTo(1.15)
+    held = Value("learned_policy", "q_command")  # the command the recorder samples at 1.2 s
+    simulator.AdvanceTo(1.25)
+    executed = Value("learned_policy", "q_command")
+    hfpg = Value("high_freq_pose_generator", "q_command")
+    for name in ("foot_step_commander", "whole_body_controller"):
+        np.testing.assert_array_equal(Value(name, "q_command", "input"), executed)
+    assert np.max(np.abs(hfpg - executed)) > 1e-3  # an untrained policy is not the demonstrator
+    (path,) = holder["recorder"].Finish(tmp_path / "episodes", {"success": False, "fell": False, "metrics": {}})
+    episode = LoadEpisode(path)
+    assert episode.corrective and len(episode) >= 4
+    assert episode.time[-1] == pytest.approx(1.2)
+    np.testing.assert_allclose(episode.q_executed[-1], held, atol=1e-6)
+    assert np.max(np.abs(episode.q_command - episode.q_executed)) > 1e-3

@@ -141,3 +141,10 @@ def test_collect_records_loadable_episodes_and_a_kill_loses_only_the_one_in_prog
     assert episode.success  # the demonstration opened the lid and came back
     # Recording spans the demonstration: the record trigger at the start and at the end.
     assert episode.time[0] < 1.5 and episode.time[-1] > 10.0
+
+
+def test_collect_with_a_missing_policy_is_a_clear_error(tmp_path):
+    out, run = str(tmp_path / "d"), str(tmp_path / "no")
+    result = _Run("collect", "--task", "box_lift", "--episodes", "1", "--out", out, "--policy", run)
+    assert result.returncode == 2, result
+    assert str(tmp_path / "no") in result.stderr and "Traceback" not in result.stderr

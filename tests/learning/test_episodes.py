@@ -202,3 +202,23 @@ def test_concurrent_writers_get_distinct_numbers(tmp_path):
 def test_missing_directory(tmp_path):
     with pytest.raises(FileNotFoundError, match="nowhere"):
         ListEpisodes(Path(tmp_path) / "nowhere")
+
+
+def test_corrective_episodes_keep_the_executed_command(tmp_path, episode):
+    """A corrective (DAgger) episode stores the executed command beside the label; a
+    plain demonstration has none; a wrong shape is refused."""
+    import dataclasses
+
+    plain = LoadEpisode(WriteEpisode(tmp_path, episode))
+    assert plain.q_executed is None and not plain.corrective
+    executed = episode.q_command + 0.1
+    corrective = dataclasses.replace(episode, q_executed=executed)
+    loaded = LoadEpisode(WriteEpisode(tmp_path, corrective))
+    assert loaded.corrective
+    np.testing.assert_array_equal(loaded.q_executed, executed.astype(np.float32))
+    np.testing.assert_array_equal(loaded.q_command, episode.q_command.astype(np.float32))
+    with pytest.raises(EpisodeError, match="q_executed has shape"):
+        WriteEpisode(tmp_path, dataclasses.replace(episode, q_executed=executed[:-1]))
+    bad = dataclasses.replace(episode, q_executed=np.full_like(executed, np.nan))
+    with pytest.raises(EpisodeError, match="q_executed holds non-finite"):
+        WriteEpisode(tmp_path, bad)

@@ -222,3 +222,100 @@ def test_pad_idle_end_repeats_the_last_frame():
     np.testing.assert_array_equal(padded_s[0][4:], np.repeat(states[0][-1:], 3, axis=0))
     np.testing.assert_array_equal(padded_u[0][4:], np.repeat(commands[0][-1:], 3, axis=0))
     assert PadIdleEnd(states, commands, 0) == (states, commands)
+
+
+def _Corrective(episode, offset=0.1, success=False, fell=False):
+    import dataclasses
+
+    return dataclasses.replace(episode, q_executed=episode.q_command + offset, success=success, fell=fell)
+
+
+def test_training_takes_corrective_episodes_that_did_not_fall_from_several_folders(tmp_path):
+    """Demonstrations count when successful; corrective (DAgger) episodes whenever the robot
+    stayed up, failed or not; folders are read in the order given."""
+    from wbil.learning.train import LoadTrainingEpisodes
+
+    WriteEpisode(tmp_path / "demos", MakeSyntheticEpisode(length=8, seed=0))
+    WriteEpisode(tmp_path / "demos", MakeSyntheticEpisode(length=8, seed=1, success=False))
+    WriteEpisode(tmp_path / "dagger", _Corrective(MakeSyntheticEpisode(length=9, seed=2)))
+    WriteEpisode(tmp_path / "dagger", _Corrective(MakeSyntheticEpisode(length=9, seed=3), fell=True))
+    WriteEpisode(tmp_path / "dagger", _Corrective(MakeSyntheticEpisode(length=9, seed=4), success=True))
+    episodes, names = LoadTrainingEpisodes([tmp_path / "demos", tmp_path / "dagger"], TrainConfig())
+    assert names == ["demos/episode_000000.h5", "dagger/episode_000000.h5", "dagger/episode_000002.h5"]
+    assert [e.corrective for e in episodes] == [False, True, True]
+    assert [e.metadata.seed for e in episodes] == [0, 2, 4]
+    with pytest.raises(ValueError, match="no episode folder"):
+        LoadTrainingEpisodes([], TrainConfig())
+
+
+def test_corrective_inputs_are_the_executed_command_and_targets_the_limited_label():
+    """The loss feeds the executed command as u_t and scores u_t+1 against the label; the
+    label's step from the executed command is limited to the demonstrations' largest step."""
+    from wbil.learning.config import COMMAND_INPUT
+    from wbil.learning.models import PBLSTM
+    from wbil.learning.train import (
+        MIN_CORRECTIVE_STEP,
+        DemonstrationMaxStep,
+        InputCommands,
+        LimitCorrectiveSteps,
+        PBLSTMLoss,
+    )
+
+    demo = MakeSyntheticEpisode(length=10, seed=0)
+    corrective = _Corrective(MakeSyntheticEpisode(length=10, seed=1), offset=0.5)
+    assert InputCommands([demo]) is None
+    inputs = InputCommands([demo, corrective])
+    np.testing.assert_array_equal(inputs[0], demo.q_command)
+    np.testing.assert_array_equal(inputs[1], corrective.q_executed)
+
+    max_step = DemonstrationMaxStep([demo, corrective])
+    largest = np.abs(np.diff(demo.q_command, axis=0)).max(axis=0)
+    np.testing.assert_allclose(max_step, np.maximum(largest, MIN_CORRECTIVE_STEP))
+    limited = LimitCorrectiveSteps(corrective.q_command, corrective.q_executed, max_step)
+    np.testing.assert_array_equal(limited[0], corrective.q_command[0])
+    step = limited[1:] - corrective.q_executed[:-1]
+    assert np.all(np.abs(step) <= max_step + 1e-6)
+    # Where the label is within reach it is kept as is.
+    near = LimitCorrectiveSteps(corrective.q_executed + 0.0, corrective.q_executed, np.full(45, 10.0))
+    np.testing.assert_array_equal(near, corrective.q_executed)
+
+    torch.manual_seed(0)
+    model = PBLSTM(PBLSTMConfig(**{**SMALL.__dict__, "state_dim": 3, "command_dim": 2, "num_demos": 1}))
+    recorder = _InputRecorder(model)
+    state, command = torch.randn(1, 6, 3), torch.randn(1, 6, 2)
+    batch = {"state": state, "command": command, "mask": torch.ones(1, 6), "demo_index": torch.tensor([0])}
+    plain, _ = PBLSTMLoss(recorder, batch)
+    executed = command + 1.0
+    with_input, _ = PBLSTMLoss(recorder, {**batch, COMMAND_INPUT: executed})
+    torch.testing.assert_close(recorder.calls[0][1], command[:, :-1])
+    torch.testing.assert_close(recorder.calls[1][1], executed[:, :-1])
+    assert float(with_input.detach()) != float(plain.detach())
+
+
+def test_train_on_demonstrations_and_corrective_episodes(tmp_path):
+    """A run over a demonstration folder and a corrective one: both kinds are trained on,
+    and the run starts where the demonstrations start."""
+    import dataclasses
+
+    for k in range(3):
+        WriteEpisode(tmp_path / "demos", MakeSyntheticEpisode(length=20, seed=k))
+    late = MakeSyntheticEpisode(length=20, seed=7)
+    late = dataclasses.replace(late, time=late.time + 5.0)
+    WriteEpisode(tmp_path / "dagger", _Corrective(late))
+    config = TrainConfig(
+        autoencoder=AutoEncoderConfig(channels=[8, 8, 8, 8]),
+        autoencoder_epochs=1,
+        autoencoder_frames_per_epoch=0,
+        pblstm=SMALL,
+        epochs=3,
+        batch=4,
+        seq_length=10,
+        figures=False,
+        num_threads=1,
+        trim_idle_start=False,
+    )
+    summary = Train([tmp_path / "demos", tmp_path / "dagger"], tmp_path / "run", config, progress=False)
+    assert summary["num_episodes"] == 4 and summary["num_corrective_episodes"] == 1
+    assert len(summary["pb"]) == 4 and "dagger/episode_000000.h5" in summary["pb"]
+    demos = [MakeSyntheticEpisode(length=20, seed=k) for k in range(3)]
+    assert summary["start_time_s"] == pytest.approx(np.mean([d.time[0] for d in demos]))

@@ -144,3 +144,23 @@ def test_samples_before_the_first_render_are_skipped(tmp_path):
     assert dut.unrendered_count == 1
     (path,) = dut.Finish(tmp_path, {"success": True})
     np.testing.assert_allclose(LoadEpisode(path).time, [0.1, 0.2, 0.3], atol=1e-9)
+
+
+def test_records_the_executed_command_when_asked(tmp_path):
+    """With record_executed the recorder has a q_executed port and every sample stores it."""
+    dut = EpisodeRecorder(EpisodeRecorderParams(PERIOD, record_executed=True), EpisodeMetadata(task="box_lift"))
+    assert not EpisodeRecorder().HasInputPort("q_executed")
+    simulator = Simulator(dut)
+    context = simulator.get_mutable_context()
+    for k in range(4):
+        _FixInputs(dut, context, k, True, 1)
+        dut.GetInputPort("q_executed").FixValue(context, np.full(45, -0.03 * k))
+        if k == 0:
+            simulator.Initialize()
+        else:
+            simulator.AdvanceTo(k * PERIOD)
+    (path,) = dut.Finish(tmp_path, {"success": False, "fell": False, "metrics": {}})
+    episode = LoadEpisode(path)
+    assert episode.corrective
+    np.testing.assert_allclose(episode.q_executed[:, 0], [-0.03 * k for k in range(4)], atol=1e-6)
+    np.testing.assert_allclose(episode.q_command[:, 0], [0.02 * k for k in range(4)], atol=1e-6)
