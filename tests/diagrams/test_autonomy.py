@@ -92,6 +92,11 @@ def test_a_policy_drives_the_teleop_diagram_and_the_demonstrator_labels(tmp_path
     for name in ("foot_step_commander", "whole_body_controller"):
         np.testing.assert_array_equal(Value(name, "q_command", "input"), executed)
     assert np.max(np.abs(hfpg - executed)) > 1e-3  # an untrained policy is not the demonstrator
+    # The demonstrator's visual servo does not watch the policy's robot (it would wind up).
+    operator = diagram.GetSubsystemByName("operator")
+    assert operator.HasInputPort("state") and not operator.GetInputPort("state").HasValue(
+        operator.GetMyContextFromRoot(root)
+    )
     (path,) = holder["recorder"].Finish(tmp_path / "episodes", {"success": False, "fell": False, "metrics": {}})
     episode = LoadEpisode(path)
     assert episode.corrective and len(episode) >= 4
