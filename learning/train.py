@@ -473,11 +473,10 @@ def _Train(data_dirs: list[Path], out_dir: Path, config: TrainConfig, progress: 
             LimitCorrectiveSteps(u, x, max_step) if e.corrective else u
             for e, u, x in zip(episodes, commands, inputs, strict=True)
         ]
+    padded_states, padded_commands = PadIdleEnd(states, commands, config.idle_end_steps)
     if inputs is not None:
-        _, inputs = PadIdleEnd(states, inputs, config.idle_end_steps)
-    sequences = MakeSequences(
-        *PadIdleEnd(states, commands, config.idle_end_steps), state_normalizer, command_normalizer, inputs
-    )
+        inputs = PadIdleEnd(inputs, inputs, config.idle_end_steps)[0]  # the executed command rests too
+    sequences = MakeSequences(padded_states, padded_commands, state_normalizer, command_normalizer, inputs)
     timings["encode_s"] = time.monotonic() - t
 
     lstm_budget = max(1.0, budget_end - config.reserve_s - time.monotonic())

@@ -20,6 +20,17 @@ from wbil.learning.train import MakeSequences, TeacherForcedMse, Train, TrainPBL
 SMALL = PBLSTMConfig(input_widths=[32] * 4, lstm_hidden=32, output_widths=[32] * 3)
 
 
+def _SmallConfig(channels=(8, 8, 8, 8), **overrides) -> TrainConfig:
+    """A TrainConfig with small networks, every frame per autoencoder epoch and one thread."""
+    return TrainConfig(
+        autoencoder=AutoEncoderConfig(channels=list(channels)),
+        autoencoder_frames_per_epoch=0,
+        pblstm=SMALL,
+        num_threads=1,
+        **overrides,
+    )
+
+
 def _StyleDemos(count_per_style=4, length=60, seed=0):
     """Demos whose dynamics differ by a style parameter (the oscillation frequency): every
     demo starts at the same (s, u), so only p can tell the network which way it goes."""
@@ -77,16 +88,13 @@ def tiny_run(tmp_path_factory):
         WriteEpisode(data, MakeSyntheticEpisode(length=30, seed=k, style=style))
     WriteEpisode(data, MakeSyntheticEpisode(length=20, seed=9, success=False))  # not trained on
     out = tmp_path_factory.mktemp("run")
-    config = TrainConfig(
-        autoencoder=AutoEncoderConfig(channels=[8, 16, 16, 16]),
+    config = _SmallConfig(
+        channels=(8, 16, 16, 16),
         autoencoder_epochs=2,
-        autoencoder_frames_per_epoch=0,
-        pblstm=SMALL,
         epochs=20,
         batch=4,
         seq_length=10,
         time_budget_s=60.0,
-        num_threads=1,
         trim_idle_start=False,  # every recorded frame counts in the checks below
     )
     start = time.monotonic()
@@ -113,16 +121,12 @@ def test_train_writes_the_run_folder(tiny_run):
 
 def test_train_stops_at_its_time_budget(tmp_path, tiny_run):
     data = tiny_run[0]
-    config = TrainConfig(
-        autoencoder=AutoEncoderConfig(channels=[8, 8, 8, 8]),
+    config = _SmallConfig(
         autoencoder_epochs=1000,
-        autoencoder_frames_per_epoch=0,
-        pblstm=SMALL,
         epochs=100000,
         time_budget_s=6.0,
         reserve_s=2.0,
         figures=False,
-        num_threads=1,
     )
     summary = Train(data, tmp_path, config, progress=False)
     # Both phases stopped at their share of the budget, long before their epoch counts.
@@ -302,18 +306,7 @@ def test_train_on_demonstrations_and_corrective_episodes(tmp_path):
     late = MakeSyntheticEpisode(length=20, seed=7)
     late = dataclasses.replace(late, time=late.time + 5.0)
     WriteEpisode(tmp_path / "dagger", _Corrective(late))
-    config = TrainConfig(
-        autoencoder=AutoEncoderConfig(channels=[8, 8, 8, 8]),
-        autoencoder_epochs=1,
-        autoencoder_frames_per_epoch=0,
-        pblstm=SMALL,
-        epochs=3,
-        batch=4,
-        seq_length=10,
-        figures=False,
-        num_threads=1,
-        trim_idle_start=False,
-    )
+    config = _SmallConfig(autoencoder_epochs=1, epochs=3, batch=4, seq_length=10, figures=False, trim_idle_start=False)
     summary = Train([tmp_path / "demos", tmp_path / "dagger"], tmp_path / "run", config, progress=False)
     assert summary["num_episodes"] == 4 and summary["num_corrective_episodes"] == 1
     assert len(summary["pb"]) == 4 and "dagger/episode_000000.h5" in summary["pb"]
