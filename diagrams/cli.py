@@ -258,6 +258,9 @@ def train(
     state_hold: float | None = typer.Option(
         None, help="share of PB-LSTM training windows whose observations are held (default: the config's)"
     ),
+    encoder: str | None = typer.Option(
+        None, help="autoencoder encoder: conv (linear code) or keypoints (spatial soft-argmax); default: the config's"
+    ),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object with the summary"),
 ):
     """Train the autoencoder and the PB-LSTM on the successful recorded demonstrations
@@ -271,6 +274,12 @@ def train(
         config.time_budget_s = budget
     if epochs is not None:
         config.epochs = epochs
+    if encoder is not None:
+        from wbil.learning.models import ENCODERS
+
+        if encoder not in ENCODERS:
+            _Fail(f"--encoder {encoder!r} is not one of {', '.join(ENCODERS)}")
+        config.autoencoder.encoder = encoder
     if state_hold is not None:
         if not 0.0 <= state_hold <= 1.0:
             _Fail(f"--state-hold {state_hold} is not within [0, 1]")
@@ -400,6 +409,32 @@ def figures(
     except ValueError as e:
         _Fail(str(e))
     typer.echo(str(path))
+
+
+@app.command()
+def probe(
+    policy: str = typer.Option(..., help="training run folder (wbil train --out)"),
+    data: str = typer.Option(..., help="its demonstrations (wbil collect --out)"),
+    as_json: bool = typer.Option(False, "--json", help="print one JSON object with the results"),
+):
+    """How well the run's 12-number image latent carries the object's pose (x, y, yaw):
+    leave-one-out RMS error of a linear probe on the demonstrations' frames, next to the
+    spread of the truth (learning/probe.py)."""
+    from wbil.learning.checkpoint import CheckpointError
+    from wbil.learning.episodes import EpisodeError
+    from wbil.learning.probe import ProbeLatent
+
+    try:
+        result = ProbeLatent(policy, data)
+    except (CheckpointError, EpisodeError, ValueError, FileNotFoundError) as e:
+        _Fail(str(e))
+    if as_json:
+        _PrintResult(result, True)
+        return
+    typer.echo(f"{result['num_episodes']} demonstrations; object pose spread (std): {result['truth_std']}")
+    for frame in result["frames"]:
+        rms, explained = frame["loo_rms"], frame["explained"]
+        typer.echo(f"frame at {frame['fraction']:.2f} of each: LOO RMS {rms}, explained {explained}")
 
 
 @app.command()

@@ -35,6 +35,13 @@ class AutoEncoderConfig:
     latent_dim: int = 12
     # Output channels of the encoder's stride-2 4x4 convolutions (the decoder mirrors them).
     channels: list[int] = field(default_factory=lambda: [16, 32, 64, 64])
+    # Encoder head: "conv" (the convolutions above, a linear layer and tanh) or
+    # "keypoints" (a deep spatial autoencoder: latent_dim / 2 feature maps at 1/4
+    # resolution, each reduced by a spatial soft-argmax to the image coordinates (x, y)
+    # of what it responds to; models.AutoEncoder).
+    encoder: str = "conv"
+    # Channels of the keypoint encoder's two stride-2 and one stride-1 convolutions.
+    keypoint_channels: list[int] = field(default_factory=lambda: [16, 32, 32])
 
 
 @dataclass

@@ -16,16 +16,44 @@ import torch
 from torch import nn
 from wbil.learning.config import AutoEncoderConfig, PBLSTMConfig
 
+ENCODERS = ("conv", "keypoints")
+
+
+class SpatialSoftArgmax(nn.Module):
+    r"""Per channel, the expected image position under a softmax of its activations.
+
+    (B, C, H, W) -> (B, 2C): for channel c, a = softmax(f_c / T) over the H x W pixels
+    and the output is (sum a x, sum a y) with x, y in [-1, 1] across the image
+    (x1..xC, then y1..yC). The temperature T is learned. This is the feature-point
+    layer of deep spatial autoencoders (Finn, Tan, Duan, Darrell, Levine, Abbeel,
+    ICRA 2016): the code is where things are, not what the image looks like.
+    """
+
+    def __init__(self, height: int, width: int):
+        super().__init__()
+        ys, xs = torch.meshgrid(torch.linspace(-1.0, 1.0, height), torch.linspace(-1.0, 1.0, width), indexing="ij")
+        self.register_buffer("pos_x", xs.reshape(-1))
+        self.register_buffer("pos_y", ys.reshape(-1))
+        self.log_temperature = nn.Parameter(torch.zeros(1))
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        attention = torch.softmax(features.flatten(2) / self.log_temperature.exp(), dim=-1)
+        return torch.cat([attention @ self.pos_x, attention @ self.pos_y], dim=1)
+
 
 class AutoEncoder(nn.Module):
     """Convolutional autoencoder: RGB image in [0, 1] (B, 3, H, W) -> latent in (-1, 1)^latent_dim.
 
-    Encoder: four 4x4 stride-2 convolutions with batch norm and ReLU (96x128 -> 6x8) and
-    a linear layer with tanh, so the latent is bounded like the PB-LSTM's tanh units.
-    The decoder mirrors it with transposed convolutions and ends in a sigmoid. Batch
-    norm matters: without it training sat for hundreds of steps at the mean image
-    (pixel MSE 0.0057 against 0.0013 with it after 600 steps of 32 synthetic frames),
-    since the informative hands and objects cover only a few percent of the pixels.
+    Encoder ``"conv"``: four 4x4 stride-2 convolutions with batch norm and ReLU (96x128
+    -> 6x8) and a linear layer with tanh, so the latent is bounded like the PB-LSTM's
+    tanh units. Encoder ``"keypoints"``: two 4x4 stride-2 and one 3x3 convolution with
+    batch norm and ReLU (-> 24x32), a 1x1 convolution to latent_dim / 2 feature maps and
+    a SpatialSoftArgmax: the latent is the (x, y) image position of latent_dim / 2
+    learned feature points, in [-1, 1]. The decoder (the same for both) mirrors the
+    "conv" encoder with transposed convolutions and ends in a sigmoid. Batch norm
+    matters: without it training sat for hundreds of steps at the mean image (pixel
+    MSE 0.0057 against 0.0013 with it after 600 steps of 32 synthetic frames), since
+    the informative hands and objects cover only a few percent of the pixels.
 
     Args:
         config: AutoEncoderConfig.
@@ -40,12 +68,29 @@ class AutoEncoder(nn.Module):
             raise ValueError(f"image size {c.image_width}x{c.image_height} is not divisible by {downsample}")
         self._feature_shape = (c.channels[-1], c.image_height // downsample, c.image_width // downsample)
         features = int(np.prod(self._feature_shape))
+        if c.encoder not in ENCODERS:
+            raise ValueError(f"encoder {c.encoder!r} is not one of {ENCODERS}")
         layers, previous = [], 3
-        for width in c.channels:
-            layers += [nn.Conv2d(previous, width, kernel_size=4, stride=2, padding=1), nn.BatchNorm2d(width), nn.ReLU()]
-            previous = width
-        self.encoder_conv = nn.Sequential(*layers)
-        self.encoder_fc = nn.Linear(features, c.latent_dim)
+        if c.encoder == "conv":
+            for width in c.channels:
+                layers += [nn.Conv2d(previous, width, kernel_size=4, stride=2, padding=1), nn.BatchNorm2d(width)]
+                layers.append(nn.ReLU())
+                previous = width
+            self.encoder_conv = nn.Sequential(*layers)
+            self.encoder_fc = nn.Linear(features, c.latent_dim)
+        else:
+            if c.latent_dim % 2 or len(c.keypoint_channels) != 3:
+                raise ValueError("the keypoint encoder needs an even latent_dim and 3 keypoint_channels")
+            if c.image_height % 4 or c.image_width % 4:
+                raise ValueError(f"image size {c.image_width}x{c.image_height} is not divisible by 4")
+            for k, width in enumerate(c.keypoint_channels):
+                kernel, stride = (4, 2) if k < 2 else (3, 1)
+                layers += [nn.Conv2d(previous, width, kernel_size=kernel, stride=stride, padding=1)]
+                layers += [nn.BatchNorm2d(width), nn.ReLU()]
+                previous = width
+            layers.append(nn.Conv2d(previous, c.latent_dim // 2, kernel_size=1))
+            self.encoder_conv = nn.Sequential(*layers)
+            self.encoder_fc = SpatialSoftArgmax(c.image_height // 4, c.image_width // 4)
         self.decoder_fc = nn.Linear(c.latent_dim, features)
         layers = []
         widths = list(reversed(c.channels))
@@ -57,6 +102,8 @@ class AutoEncoder(nn.Module):
 
     def Encode(self, images: torch.Tensor) -> torch.Tensor:
         """(B, 3, H, W) float in [0, 1] -> (B, latent_dim) in (-1, 1)."""
+        if self.config.encoder == "keypoints":
+            return self.encoder_fc(self.encoder_conv(images))
         return torch.tanh(self.encoder_fc(self.encoder_conv(images).flatten(1)))
 
     def Decode(self, latent: torch.Tensor) -> torch.Tensor:

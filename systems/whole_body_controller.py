@@ -140,6 +140,12 @@ class WholeBodyControllerParams:
     # (ZMP hopping between the feet's outer edges); at 0.1 s it is gone.
     hand_force_fast_time_constant: float = 0.1
     load_offset_limit: float = 0.12
+    # The hands' part of the COM overwrite may move the COM target toward the hands by at
+    # most this much (m): hands pushed by what they touch (a box resting on its stand)
+    # hold the robot up only as long as that thing stays put. Leaning on it 7 cm, a
+    # learned policy's robot fell over the toes when the box slid off (docs/balance.md).
+    # Loads that pull the hands (carrying) move the COM away from them, unlimited.
+    hand_lean_limit: float = 0.02
     # Support changes.
     com_shift_time: float = 1.0
     release_force: float = 40.0
@@ -214,6 +220,17 @@ class _WbcState:
 
 
 _NO_LOAD = np.zeros(3)
+
+
+def HandLeanLimited(c_hands: np.ndarray, toward_hands: np.ndarray, limit: float) -> np.ndarray:
+    """The hands' COM offset (xy) with its component along ``toward_hands`` (the
+    horizontal direction from the support to the hands) at most ``limit``; the rest as is."""
+    norm = float(np.hypot(toward_hands[0], toward_hands[1]))
+    if norm < 1e-6:
+        return c_hands
+    u = toward_hands / norm
+    along = float(c_hands @ u)
+    return c_hands - (along - limit) * u if along > limit else c_hands
 
 
 def _Clip(x, lower, upper):
@@ -598,14 +615,20 @@ class WholeBodyController(LeafSystem):
         p0 = np.array([c_nominal[0], c_nominal[1], np.mean([X.translation()[2] for X in support_feet])])
         # Hand forces below the deadband are sensor noise and sway, not a load.
         loads = [f if f @ f > p.hand_force_deadband**2 else _NO_LOAD for f in s.hand_forces]
+        mg = self._mass * G
         moment = np.zeros(3)
         for k in range(2):
             if loads[k] is not _NO_LOAD:
                 moment += np.cross(hands_W[k].translation() - p0, loads[k])
+        c_hands = np.array([-moment[1] / mg, moment[0] / mg])
+        if c_hands.any():
+            toward_hands = 0.5 * (hands_W[0].translation()[:2] + hands_W[1].translation()[:2]) - p0[:2]
+            c_hands = HandLeanLimited(c_hands, toward_hands, p.hand_lean_limit)
+        c_swing = np.zeros(2)
         if swing_load is not None:
-            moment += np.cross(swing_load[0] - p0, swing_load[1])
-        mg = self._mass * G
-        c_load = _Clip(np.array([-moment[1] / mg, moment[0] / mg]), -p.load_offset_limit, p.load_offset_limit)
+            m_swing = np.cross(swing_load[0] - p0, swing_load[1])
+            c_swing = np.array([-m_swing[1] / mg, m_swing[0] / mg])
+        c_load = _Clip(c_hands + c_swing, -p.load_offset_limit, p.load_offset_limit)
         omega = math.sqrt(G / max(p_com[2] - p0[2], 0.3))
         dcm = p_com[:2] + v_com[:2] / omega
         goal = c_nominal + c_load + s.zmp_integral

@@ -148,3 +148,29 @@ def test_collect_with_a_missing_policy_is_a_clear_error(tmp_path):
     result = _Run("collect", "--task", "box_lift", "--episodes", "1", "--out", out, "--policy", run)
     assert result.returncode == 2, result
     assert str(tmp_path / "no") in result.stderr and "Traceback" not in result.stderr
+
+
+def test_probe_and_train_options_give_clear_errors(tmp_path):
+    missing = str(tmp_path / "no_run")
+    result = _Run("probe", "--policy", missing, "--data", str(tmp_path))
+    assert result.returncode == 2, result
+    assert missing in result.stderr and "Traceback" not in result.stderr
+    result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--encoder", "fc")
+    assert result.returncode == 2, result
+    assert "--encoder 'fc' is not one of conv, keypoints" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_probe_json_on_a_small_run(tmp_path):
+    from wbil.learning.checkpoint import MakeUntrainedRun
+    from wbil.learning.episodes import WriteEpisode
+    from wbil.learning.synthetic import MakeSyntheticEpisode
+
+    for seed in range(4):
+        episode = MakeSyntheticEpisode(length=10, seed=seed)
+        episode.metadata.scenario = "box_lift"
+        WriteEpisode(tmp_path / "data", episode)
+    MakeUntrainedRun(tmp_path / "run", num_demos=4)
+    result = _Run("probe", "--policy", str(tmp_path / "run"), "--data", str(tmp_path / "data"), "--json")
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert report["num_episodes"] == 4 and len(report["frames"]) == 3

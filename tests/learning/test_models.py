@@ -11,6 +11,7 @@ from wbil.learning.models import (
     ImagesToTensor,
     LayerStructure,
     Normalizer,
+    SpatialSoftArgmax,
     WrenchFeatures,
 )
 
@@ -32,6 +33,39 @@ def test_autoencoder_shapes_and_ranges():
     assert sum(p.numel() for p in model.parameters()) < 400_000
     with pytest.raises(ValueError, match="divisible"):
         AutoEncoder(AutoEncoderConfig(image_height=100))
+
+
+def test_keypoint_autoencoder_shapes_ranges_and_gradients():
+    model = AutoEncoder(AutoEncoderConfig(encoder="keypoints"))
+    images = ImagesToTensor(np.random.default_rng(0).integers(0, 256, (5, 96, 128, 3), dtype=np.uint8))
+    reconstruction, latent = model(images)
+    assert latent.shape == (5, 12) and torch.all(latent.abs() <= 1.0)
+    assert reconstruction.shape == (5, 3, 96, 128)
+    torch.nn.functional.mse_loss(reconstruction, images).backward()
+    for name, parameter in model.named_parameters():
+        assert parameter.grad is not None and torch.isfinite(parameter.grad).all(), name
+    assert model.encoder_fc.log_temperature.grad.abs() > 0
+    assert sum(p.numel() for p in model.parameters()) < 400_000
+    with pytest.raises(ValueError, match="even latent_dim"):
+        AutoEncoder(AutoEncoderConfig(encoder="keypoints", latent_dim=11))
+    with pytest.raises(ValueError, match="not one of"):
+        AutoEncoder(AutoEncoderConfig(encoder="fc"))
+
+
+def test_spatial_soft_argmax_finds_the_peak():
+    layer = SpatialSoftArgmax(24, 32)
+    features = torch.zeros(2, 3, 24, 32)
+    for b, c, row, col in ((0, 0, 0, 0), (0, 1, 23, 31), (0, 2, 12, 8), (1, 0, 6, 24), (1, 1, 18, 2), (1, 2, 3, 3)):
+        features[b, c, row, col] = 50.0  # a sharp peak: the softmax is about one-hot
+    points = layer(features)
+    assert points.shape == (2, 6)
+    x, y = points[:, :3], points[:, 3:]
+    expected_x = torch.tensor([[0, 31, 8], [24, 2, 3]]) / 31 * 2 - 1
+    expected_y = torch.tensor([[0, 23, 12], [6, 18, 3]]) / 23 * 2 - 1
+    torch.testing.assert_close(x, expected_x.float(), atol=1e-4, rtol=0)
+    torch.testing.assert_close(y, expected_y.float(), atol=1e-4, rtol=0)
+    # A flat map points at the image centre.
+    torch.testing.assert_close(layer(torch.zeros(1, 1, 24, 32)), torch.zeros(1, 2), atol=1e-6, rtol=0)
 
 
 def test_pblstm_shapes_and_step_matches_sequence():
@@ -132,8 +166,9 @@ def test_wrench_features():
     np.testing.assert_allclose(WrenchFeatures(torch.tensor(wrench), 100.0, 10.0).numpy(), features)
 
 
-def test_checkpoint_round_trip_is_exact(tmp_path):
-    autoencoder = AutoEncoder()
+@pytest.mark.parametrize("encoder", ["conv", "keypoints"])
+def test_checkpoint_round_trip_is_exact(tmp_path, encoder):
+    autoencoder = AutoEncoder(AutoEncoderConfig(encoder=encoder))
     pblstm = PBLSTM(PBLSTMConfig(num_demos=3))
     with torch.no_grad():
         pblstm.pb.normal_()

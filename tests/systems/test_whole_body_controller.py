@@ -207,3 +207,47 @@ def test_the_pelvis_follows_a_commanded_squat_at_the_command_rate(standing):
     simulator.AdvanceTo(0.5)
     drop = z0 - _PelvisReference(dut, context).translation()[2]
     assert drop == pytest.approx(0.08, abs=0.005)
+
+
+def test_hand_lean_limited_clips_only_the_part_toward_the_hands():
+    from wbil.systems.whole_body_controller import HandLeanLimited
+
+    toward = np.array([0.4, 0.0])
+    np.testing.assert_allclose(HandLeanLimited(np.array([0.05, 0.01]), toward, 0.02), [0.02, 0.01])
+    np.testing.assert_allclose(HandLeanLimited(np.array([-0.05, 0.01]), toward, 0.02), [-0.05, 0.01])
+    np.testing.assert_allclose(HandLeanLimited(np.array([0.015, -0.03]), toward, 0.02), [0.015, -0.03])
+    diagonal = HandLeanLimited(np.array([0.06, 0.06]), np.array([1.0, 1.0]), 0.02)
+    np.testing.assert_allclose(diagonal @ np.array([1.0, 1.0]) / np.sqrt(2.0), 0.02)
+    np.testing.assert_allclose(HandLeanLimited(np.array([0.05, 0.0]), np.zeros(2), 0.02), [0.05, 0.0])
+
+
+@pytest.mark.parametrize("hand_load", [-100.0, 100.0])
+def test_hands_pushed_up_lean_the_robot_at_most_the_limit_and_a_carried_load_is_not_limited(standing, hand_load):
+    """100 N per hand pushing the hands up (leaning on what they touch) or pulling them
+    down (carrying), the hands ahead of the feet: after 1 s (the hand-force filter at 63 %)
+    the COM overwrite leans toward the hands by at most hand_lean_limit, and moves away
+    from them for the carried load exactly as without the limit."""
+    from wbil.systems.whole_body_controller import WholeBodyControllerParams
+
+    joints, q0, x0 = standing
+    q = q0.copy()
+    for arm in ("RARM", "LARM"):
+        q[joints.index(f"{arm}_JOINT1")] = -1.0  # shoulders pitched forward: the hands ahead
+    x = x0.copy()
+    n = len(x0) // 2 + 1  # positions: the floating base's 7, the joints'
+    x[:n] = joints.SetJointPositions(x0[:n], q)
+    fsc = FootStepCommander(q_initial=q)
+    mode = fsc.get_output_port().Eval(fsc.CreateDefaultContext())
+    offsets = []
+    for limit in (0.02, 1.0):
+        dut = WholeBodyController(q, x, WholeBodyControllerParams(hand_lean_limit=limit))
+        context = _Fixed(dut, q, x, mode, hand_load=hand_load)
+        Simulator(dut, context).AdvanceTo(1.0)
+        offsets.append(dut.GetOutputPort("status").Eval(context).com_offset_load.copy())
+    limited, free = offsets
+    if hand_load < 0:
+        assert free[0] > 0.025  # unlimited, the robot would lean into the hands
+        assert limited[0] == pytest.approx(0.02, abs=2e-3)
+    else:
+        assert free[0] < -0.02
+        np.testing.assert_allclose(limited, free, atol=1e-9)

@@ -1,0 +1,92 @@
+"""How much of the task layout a trained autoencoder's 12 numbers keep: a linear probe.
+
+The policy sees the scene only through the image latent. If the latent does not carry
+where the object is, no amount of PB-LSTM training can put the hands on it. The probe
+regresses each demonstration's object pose (x, y, yaw of the scenario's first object,
+recomputed from the episode's scenario and seed as the station samples it) on the
+latent of one frame of that demonstration, a ridge-regularized linear map with an
+intercept, and reports the leave-one-out RMS error next to the spread of the truth.
+An error close to the spread means the latent says nothing about the pose; zero means
+it says all of it (linearly).
+
+    wbil probe --policy RUN --data DIR [--json]
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+from wbil.learning.episodes import Episode
+
+# Frames probed, as fractions of each (idle-start-trimmed) demonstration's length.
+PROBE_FRACTIONS = (0.0, 1.0 / 3.0, 0.5)
+
+
+def LeaveOneOutRms(features: np.ndarray, targets: np.ndarray, ridge: float = 1e-3) -> np.ndarray:
+    """Leave-one-out RMS error, per target column, of ridge regression with an intercept.
+
+    Args:
+        features: (N, F).
+        targets: (N, K).
+        ridge: the ridge weight (the intercept is regularized too, lightly).
+    """
+    features, targets = np.asarray(features, dtype=float), np.asarray(targets, dtype=float)
+    if len(features) != len(targets) or len(features) < 3:
+        raise ValueError(f"the probe needs at least 3 samples with features and targets ({len(features)} given)")
+    A = np.hstack([features, np.ones((len(features), 1))])
+    errors = np.empty_like(targets)
+    for i in range(len(A)):
+        keep = np.arange(len(A)) != i
+        weights = np.linalg.solve(A[keep].T @ A[keep] + ridge * np.eye(A.shape[1]), A[keep].T @ targets[keep])
+        errors[i] = A[i] @ weights - targets[i]
+    return np.sqrt(np.mean(errors**2, axis=0))
+
+
+def ObjectPose(episode: Episode) -> np.ndarray:
+    """(x, y, yaw) of the first object of the episode's scenario on the layout of its seed."""
+    from pydrake.math import RollPitchYaw
+    from wbil.diagrams.scenario import LoadScenario
+    from wbil.diagrams.station import SampleObjectPose
+
+    scenario = LoadScenario(episode.metadata.scenario or episode.metadata.task)
+    if not scenario.objects:
+        raise ValueError(f"scenario {scenario.name!r} has no objects to probe for")
+    rng = np.random.default_rng(episode.metadata.seed)
+    X = [SampleObjectPose(config, rng) for config in scenario.objects][0]
+    return np.array([X.translation()[0], X.translation()[1], RollPitchYaw(X.rotation()).yaw_angle()])
+
+
+def ProbeLatent(run_dir: str | os.PathLike, data_dir: str | os.PathLike, fractions=PROBE_FRACTIONS) -> dict:
+    """The probe of run ``run_dir``'s autoencoder on the training demonstrations of
+    ``data_dir``. Returns {"num_episodes", "truth_std": {x_cm, y_cm, yaw_deg}, "frames":
+    [{"fraction", "loo_rms": {...}, "explained": {...}}]}, where explained is
+    1 - (rms / std)^2 (the leave-one-out R^2)."""
+    from wbil.learning.checkpoint import LoadRun
+    from wbil.learning.config import TrainConfig
+    from wbil.learning.train import EncodeFrames, LoadTrainingEpisodes
+
+    run = LoadRun(run_dir)
+    episodes, _ = LoadTrainingEpisodes(data_dir, TrainConfig())
+    truth = np.array([ObjectPose(e) for e in episodes])
+    scale = np.array([100.0, 100.0, 180.0 / math.pi])
+    keys = ("x_cm", "y_cm", "yaw_deg")
+    std = truth.std(axis=0)
+    result = {
+        "num_episodes": len(episodes),
+        "truth_std": dict(zip(keys, (std * scale).round(3).tolist(), strict=True)),
+        "frames": [],
+    }
+    for fraction in fractions:
+        frames = np.stack([e.image[min(len(e) - 1, int(fraction * len(e)))] for e in episodes])
+        rms = LeaveOneOutRms(EncodeFrames(run.autoencoder, frames), truth)
+        explained = 1.0 - (rms / np.maximum(std, 1e-12)) ** 2
+        result["frames"].append(
+            {
+                "fraction": round(float(fraction), 3),
+                "loo_rms": dict(zip(keys, (rms * scale).round(3).tolist(), strict=True)),
+                "explained": dict(zip(keys, explained.round(3).tolist(), strict=True)),
+            }
+        )
+    return result

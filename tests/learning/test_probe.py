@@ -1,0 +1,54 @@
+"""The latent probe (learning/probe.py): its regression, the object poses it regresses on,
+and the whole probe on a small run."""
+
+import numpy as np
+import pytest
+from wbil.learning.checkpoint import MakeUntrainedRun
+from wbil.learning.episodes import WriteEpisode
+from wbil.learning.probe import LeaveOneOutRms, ObjectPose, ProbeLatent
+from wbil.learning.synthetic import MakeSyntheticEpisode
+
+
+def test_leave_one_out_rms_of_a_linear_target_is_near_zero_and_of_noise_is_its_spread():
+    rng = np.random.default_rng(0)
+    features = rng.normal(size=(40, 12))
+    weights = rng.normal(size=(12, 2))
+    exact = LeaveOneOutRms(features, features @ weights + 0.3)
+    assert np.all(exact < 1e-3)
+    noise = rng.normal(0.0, 2.0, size=(40, 2))
+    unrelated = LeaveOneOutRms(features, noise)
+    # Held-out predictions from unrelated features miss by about the spread (more: overfit).
+    assert np.all(unrelated > 0.9 * noise.std(axis=0))
+    with pytest.raises(ValueError, match="at least 3"):
+        LeaveOneOutRms(features[:2], noise[:2])
+
+
+def test_object_pose_is_the_station_layout_of_the_seed():
+    from pydrake.math import RollPitchYaw
+    from wbil.diagrams.scenario import LoadScenario
+    from wbil.diagrams.station import MakeStation
+
+    episode = MakeSyntheticEpisode(length=3, seed=7)
+    episode.metadata.scenario = "box_lift"
+    _, info = MakeStation(LoadScenario("box_lift"), seed=7)
+    X = info.objects[0].X_WObject
+    expected = [X.translation()[0], X.translation()[1], RollPitchYaw(X.rotation()).yaw_angle()]
+    np.testing.assert_allclose(ObjectPose(episode), expected, atol=1e-12)
+    other = MakeSyntheticEpisode(length=3, seed=8)
+    other.metadata.scenario = "box_lift"
+    assert np.abs(ObjectPose(other) - ObjectPose(episode)).max() > 1e-3
+
+
+def test_probe_reports_each_frame(tmp_path):
+    for seed in range(5):
+        episode = MakeSyntheticEpisode(length=12, seed=seed)
+        episode.metadata.scenario = "box_lift"
+        WriteEpisode(tmp_path / "data", episode)
+    run = MakeUntrainedRun(tmp_path / "run", num_demos=5)
+    result = ProbeLatent(run, tmp_path / "data", fractions=(0.0, 0.5))
+    assert result["num_episodes"] == 5
+    assert [f["fraction"] for f in result["frames"]] == [0.0, 0.5]
+    for frame in result["frames"]:
+        assert set(frame["loo_rms"]) == {"x_cm", "y_cm", "yaw_deg"}
+        assert all(np.isfinite(v) and v >= 0 for v in frame["loo_rms"].values())
+    assert all(v > 0 for v in result["truth_std"].values())
