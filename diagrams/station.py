@@ -100,6 +100,12 @@ def SampleObjectPose(config: ObjectConfig, rng: np.random.Generator) -> RigidTra
     return RigidTransform(RollPitchYaw(0.0, 0.0, math.radians(yaw)), np.asarray(config.xyz, dtype=float) + offset)
 
 
+def SampleObjectPoses(scenario: Scenario, seed: int) -> list[RigidTransform]:
+    """The scenario's object poses on the layout of ``seed`` (as MakeStation places them)."""
+    rng = np.random.default_rng(seed)
+    return [SampleObjectPose(config, rng) for config in scenario.objects]
+
+
 def _AddGround(plant: MultibodyPlant, friction: float):
     props = ProximityProperties()
     AddContactMaterial(dissipation=20.0, friction=CoulombFriction(friction, friction), properties=props)
@@ -221,8 +227,7 @@ def MakeStation(
     plant, scene_graph = AddMultibodyPlant(scenario.plant, builder)
     plant.set_name("plant")
     scene_graph.set_name("scene_graph")
-    rng = np.random.default_rng(scenario.seed if seed is None else seed)
-    poses = [SampleObjectPose(config, rng) for config in scenario.objects]
+    poses = SampleObjectPoses(scenario, scenario.seed if seed is None else seed)
     robot, handles = _PopulatePlant(plant, scenario, poses)
     placements = [
         ObjectPlacement(config.kind, X, handle)

@@ -81,8 +81,6 @@ class AutoEncoder(nn.Module):
         else:
             if c.latent_dim % 2 or len(c.keypoint_channels) != 3:
                 raise ValueError("the keypoint encoder needs an even latent_dim and 3 keypoint_channels")
-            if c.image_height % 4 or c.image_width % 4:
-                raise ValueError(f"image size {c.image_width}x{c.image_height} is not divisible by 4")
             for k, width in enumerate(c.keypoint_channels):
                 kernel, stride = (4, 2) if k < 2 else (3, 1)
                 layers += [nn.Conv2d(previous, width, kernel_size=kernel, stride=stride, padding=1)]

@@ -48,13 +48,12 @@ def ObjectPose(episode: Episode) -> np.ndarray:
     """(x, y, yaw) of the first object of the episode's scenario on the layout of its seed."""
     from pydrake.math import RollPitchYaw
     from wbil.diagrams.scenario import LoadScenario
-    from wbil.diagrams.station import SampleObjectPose
+    from wbil.diagrams.station import SampleObjectPoses
 
     scenario = LoadScenario(episode.metadata.scenario or episode.metadata.task)
     if not scenario.objects:
         raise ValueError(f"scenario {scenario.name!r} has no objects to probe for")
-    rng = np.random.default_rng(episode.metadata.seed)
-    X = [SampleObjectPose(config, rng) for config in scenario.objects][0]
+    X = SampleObjectPoses(scenario, episode.metadata.seed)[0]
     return np.array([X.translation()[0], X.translation()[1], RollPitchYaw(X.rotation()).yaw_angle()])
 
 
