@@ -92,6 +92,19 @@ def sim(
 TASKS = ("box_lift", "trash_can", "cloth")
 
 
+def _SetDemonstrator(loaded, demonstrator: str | None):
+    """Overrides the scenario's scripted demonstrator (--demonstrator), or a clear error."""
+    from wbil.diagrams.teleop import DEMONSTRATORS
+
+    if demonstrator is None:
+        return
+    if demonstrator not in DEMONSTRATORS:
+        _Fail(f"--demonstrator must be one of {', '.join(DEMONSTRATORS)}, got '{demonstrator}'")
+    if demonstrator == "reactive" and loaded.task != "box_lift":
+        _Fail(f"--demonstrator reactive does box_lift only, not '{loaded.task}'")
+    loaded.teleop.demonstrator = demonstrator
+
+
 def _LoadTaskScenario(name: str):
     """The scenario of a task (a task name, a scenario name or a YAML path), or a clear error."""
     try:
@@ -137,10 +150,14 @@ def teleop(
         None, help="scripted: run this many seeds (seed, seed + 1, ...; seed default 0) and report the success count"
     ),
     workers: int = typer.Option(1, help="with --episodes: parallel worker processes"),
+    demonstrator: str | None = typer.Option(
+        None, help="scripted operator: script | reactive (box_lift; default: the scenario's teleop.demonstrator)"
+    ),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object with the results"),
 ):
     """Teleoperate a task through the paper's pipeline and report success and timing."""
     loaded = _LoadTaskScenario(task)
+    _SetDemonstrator(loaded, demonstrator)
     if episodes is not None:
         if operator != "scripted" or meshcat or html or save_operator or duration is not None:
             _Fail(
@@ -149,7 +166,9 @@ def teleop(
             )
         if episodes < 1 or workers < 1:
             _Fail("--episodes and --workers must be at least 1")
-        _PrintResult(_TeleopEpisodes(task, loaded, episodes, seed or 0, workers, not no_camera, as_json), as_json)
+        _PrintResult(
+            _TeleopEpisodes(task, loaded, episodes, seed or 0, workers, not no_camera, as_json, demonstrator), as_json
+        )
         return
     if duration is not None and not (duration > 0 and math.isfinite(duration)):
         _Fail(f"--duration must be a positive number of seconds, got {duration}")
@@ -212,6 +231,9 @@ def collect(
         help="training run: record corrective episodes (DAgger) in which this policy drives "
         "and the scripted demonstrator's command is the label",
     ),
+    demonstrator: str | None = typer.Option(
+        None, help="scripted operator: script | reactive (box_lift; default: the scenario's teleop.demonstrator)"
+    ),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object with the summary"),
 ):
     """Record scripted teleoperation demonstrations over randomized layouts (HDF5 + MP4 per episode).
@@ -222,6 +244,7 @@ def collect(
     if episodes < 1 or workers < 1:
         _Fail("--episodes and --workers must be at least 1")
     loaded = _LoadTaskScenario(task)
+    _SetDemonstrator(loaded, demonstrator)
     if not loaded.camera.enabled:
         _Fail(f"scenario '{loaded.name}': recording needs the head camera (camera.enabled: true)")
     from wbil.diagrams.collect import Collect
@@ -238,6 +261,7 @@ def collect(
             ray_address=ray_address,
             video=not no_video,
             policy=policy,
+            demonstrator=demonstrator,
         )
     except (RuntimeError, ValueError, CheckpointError) as e:
         _Fail(str(e))
@@ -294,10 +318,12 @@ def train(
 def _TeleopWorker(job):
     from wbil.diagrams.teleop import RunTeleop
 
-    task, seed, camera = job
+    task, seed, camera, demonstrator = job
     try:
         scenario = LoadScenario(task)
         scenario.camera.enabled = scenario.camera.enabled and camera
+        if demonstrator is not None:
+            scenario.teleop.demonstrator = demonstrator
         result = RunTeleop(scenario, seed=seed)
     except Exception as error:  # one failed run is reported, the others go on
         return {"seed": seed, "success": False, "fell": False, "error": f"{type(error).__name__}: {error}"}
@@ -305,7 +331,9 @@ def _TeleopWorker(job):
     return result
 
 
-def _TeleopEpisodes(task: str, loaded, episodes: int, seed: int, workers: int, camera: bool, as_json: bool) -> dict:
+def _TeleopEpisodes(
+    task: str, loaded, episodes: int, seed: int, workers: int, camera: bool, as_json: bool, demonstrator=None
+) -> dict:
     """Scripted teleoperation of ``episodes`` seeded layouts: the success count (issue 5's
     figure), falls, and each run's outcome, metrics, hand tracking and timing."""
     import time
@@ -313,9 +341,14 @@ def _TeleopEpisodes(task: str, loaded, episodes: int, seed: int, workers: int, c
     from wbil.diagrams.collect import RunSeeds
 
     start = time.perf_counter()
-    jobs = [(task, seed + k, camera) for k in range(episodes)]
+    jobs = [(task, seed + k, camera, demonstrator) for k in range(episodes)]
     runs = sorted(RunSeeds(_TeleopWorker, jobs, workers, not as_json), key=lambda r: r["seed"])
-    header = {"task": loaded.task, "operator": "scripted", "camera": bool(loaded.camera.enabled and camera)}
+    header = {
+        "task": loaded.task,
+        "operator": "scripted",
+        "demonstrator": loaded.teleop.demonstrator,
+        "camera": bool(loaded.camera.enabled and camera),
+    }
     result = _SeedsSummary(header, runs, seed, episodes, "hand_error_rms_m", as_json)
     result["wall_time_s"] = time.perf_counter() - start
     return result

@@ -72,7 +72,9 @@ def WriteEpisodeVideo(episode_path: Path, fps: float = 10.0) -> Path | None:
     return path
 
 
-def CollectOne(task: str, seed: int, out_dir: str, video: bool = True, policy: str | None = None) -> dict:
+def CollectOne(
+    task: str, seed: int, out_dir: str, video: bool = True, policy: str | None = None, demonstrator: str | None = None
+) -> dict:
     """One recorded scripted teleoperation of ``task`` (a scenario name or path) with ``seed``.
 
     With ``policy`` (a training run folder) the episode is corrective (DAgger): the
@@ -80,11 +82,14 @@ def CollectOne(task: str, seed: int, out_dir: str, video: bool = True, policy: s
     generators run beside it on the same robot, and the episode stores both the
     executed command (``q_executed``, the network's input) and the demonstrator's
     command (``q_command``, the label). The run lasts the scenario's
-    ``teleop.autonomy_duration_s``, as an evaluation does."""
+    ``teleop.autonomy_duration_s``, as an evaluation does. ``demonstrator`` overrides the
+    scenario's ``teleop.demonstrator`` (script | reactive)."""
     from wbil.diagrams.teleop import RunTeleop
     from wbil.learning.episodes import EpisodeMetadata
 
     scenario = LoadScenario(task)
+    if demonstrator is not None:
+        scenario.teleop.demonstrator = demonstrator
     holder = {}
     operator = "scripted" if policy is None else "scripted+policy"
 
@@ -138,9 +143,9 @@ def _JsonSafe(value):
 
 
 def _Worker(args):
-    task, seed, out_dir, video, policy = args
+    task, seed, out_dir, video, policy, demonstrator = args
     try:
-        return CollectOne(task, seed, out_dir, video, policy)
+        return CollectOne(task, seed, out_dir, video, policy, demonstrator)
     except Exception as error:  # a failed run is reported, the collection goes on
         return {
             "seed": seed,
@@ -204,6 +209,7 @@ def Collect(
     ray_address: str | None = None,
     video: bool = True,
     policy: str | None = None,
+    demonstrator: str | None = None,
 ) -> dict:
     """Records ``episodes`` scripted demonstrations of ``task`` with seeds ``seed``,
     ``seed + 1``, ... into ``out``; returns a summary. With ``policy`` (a training run)
@@ -215,7 +221,7 @@ def Collect(
 
         LoadRun(Path(policy))  # fail early on a missing or mismatched run
     start = time.perf_counter()
-    jobs = [(task, seed + k, str(out), video, policy) for k in range(episodes)]
+    jobs = [(task, seed + k, str(out), video, policy, demonstrator) for k in range(episodes)]
     runs = sorted(RunSeeds(_Worker, jobs, workers, progress, ray_address), key=lambda r: r["seed"])
     from wbil.learning.episodes import RebuildIndex
 
@@ -224,6 +230,7 @@ def Collect(
         "task": task,
         "out": str(out),
         "policy": policy,
+        "demonstrator": demonstrator or LoadScenario(task).teleop.demonstrator,
         "episodes": episodes,
         "successes": sum(bool(r["success"]) for r in runs),
         "failures": sum(not r["success"] for r in runs),

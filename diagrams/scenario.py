@@ -145,6 +145,10 @@ class TeleopConfig:
     settle_s: float = 1.0
     # Simulated seconds of an autonomous run (wbil eval); 0: the scenario's duration_s.
     autonomy_duration_s: float = 0.0
+    # The scripted operator: "script" (task_demonstrators.py: waypoints in time) or
+    # "reactive" (a state machine on the task state, systems/reactive_demonstrator.py;
+    # box_lift only), the DAgger expert.
+    demonstrator: str = "script"
 
 
 @dataclass

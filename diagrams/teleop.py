@@ -7,14 +7,17 @@
     FootStepCommander.contact_mode -> OptPoseGenerator, TablisInterface (feedback gain)
 
 ``MakeTeleopDiagram`` builds it from a scenario; the operator source is chosen by
-name: ``scripted`` (the task's demonstrator, systems/task_demonstrators.py), or a
-TablisSource given by the caller (Meshcat, LCM, replay).
+name: ``scripted`` (the task's demonstrator: the scenario's ``teleop.demonstrator``,
+"script" for systems/task_demonstrators.py or "reactive" for the box lift's state
+machine, systems/reactive_demonstrator.py), or a TablisSource given by the caller
+(Meshcat, LCM, replay).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
+import numpy as np
 from pydrake.geometry import Meshcat
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import Diagram, DiagramBuilder
@@ -24,9 +27,10 @@ from wbil.diagrams.simulate import AddBalanceController
 from wbil.diagrams.station import InitialJointPositions, MakeStation, StationInfo
 from wbil.models.jaxon import END_EFFECTOR_FRAMES
 from wbil.systems.messages import END_EFFECTORS
+from wbil.systems.reactive_demonstrator import ReactiveBoxDemonstrator
 from wbil.systems.tablis_interface import TablisInterface, TablisInterfaceParams
 from wbil.systems.tablis_source import TablisSource
-from wbil.systems.task_demonstrators import MakeDemonstrator, TaskLayout
+from wbil.systems.task_demonstrators import DemonstratorStyle, MakeDemonstrator, TaskLayout
 
 SENSORS = ("right_wrist", "left_wrist", "right_ankle", "left_ankle")
 
@@ -70,6 +74,28 @@ def TaskLayoutOf(info: StationInfo) -> TaskLayout:
     return TaskLayout(X_WEndEffector=X_WE, objects=objects)
 
 
+DEMONSTRATORS = ("script", "reactive")
+
+
+def _MakeScriptedOperator(scenario: Scenario, station, info: StationInfo, seed: int, driven: bool):
+    """The scenario's scripted operator (``teleop.demonstrator``) and its style (a dict)."""
+    kind = scenario.teleop.demonstrator
+    if kind not in DEMONSTRATORS:
+        raise ValueError(f"unknown demonstrator '{kind}' (have: {', '.join(DEMONSTRATORS)})")
+    layout = TaskLayoutOf(info)
+    if kind == "script":
+        return MakeDemonstrator(scenario.task, layout, seed)
+    if scenario.task != "box_lift":
+        raise ValueError(f"the reactive demonstrator does box_lift only, not '{scenario.task}'")
+    style = DemonstratorStyle.Sample(np.random.default_rng([seed, 7]))
+    box = next(p for p in info.objects if p.kind == "box").handles.box_body
+    end = (scenario.teleop.autonomy_duration_s or scenario.duration_s) - scenario.teleop.settle_s
+    source = ReactiveBoxDemonstrator(
+        layout, style, int(box.index()), station.GetOutputPort("body_poses").Allocate(), servo=not driven, end_time=end
+    )
+    return source, asdict(style) | {"demonstrator": "reactive"}
+
+
 def MakeTeleopDiagram(
     scenario: Scenario,
     meshcat: Meshcat | None = None,
@@ -105,7 +131,7 @@ def MakeTeleopDiagram(
     if isinstance(operator, TablisSource):
         source, operator_name = operator, type(operator).__name__
     elif operator == "scripted":
-        source, style = MakeDemonstrator(task, TaskLayoutOf(info), seed)
+        source, style = _MakeScriptedOperator(scenario, station, info, seed, driven=driver is not None)
         end, operator_name = source.end_time, "scripted"
     else:
         raise ValueError(f"unknown operator '{operator}': 'scripted' or a TablisSource")
@@ -126,11 +152,15 @@ def MakeTeleopDiagram(
         name = f"{sensor}_wrench_measured"
         builder.Connect(station.GetOutputPort(name), interface.GetInputPort(name))
     builder.Connect(interface.GetOutputPort("feedback"), source.GetInputPort("feedback"))
-    if source.HasInputPort("state") and driver is None:  # a demonstrator that watches the robot
-        # (Not while another system drives: the demonstrator's visual servo corrects what its
+    reactive = isinstance(source, ReactiveBoxDemonstrator)
+    if source.HasInputPort("state") and (driver is None or reactive):  # a demonstrator that watches the robot
+        # (Not a scripted one while another system drives: its visual servo corrects what its
         # own command achieves; watching the policy's hands it winds up to its limit and
-        # its labels leave everything it demonstrated.)
+        # its labels leave everything it demonstrated. The reactive one watches the task
+        # state to know its phase, with its servo off under a driver.)
         builder.Connect(station.GetOutputPort("state"), source.GetInputPort("state"))
+    if reactive:
+        builder.Connect(station.GetOutputPort("body_poses"), source.GetInputPort("body_poses"))
 
     q0 = InitialJointPositions(info)
     pose = AddPoseGeneration(builder, station, info, scenario, source.GetOutputPort("operator_state"), q0)

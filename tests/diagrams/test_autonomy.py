@@ -103,3 +103,41 @@ def test_a_policy_drives_the_teleop_diagram_and_the_demonstrator_labels(tmp_path
     assert episode.time[-1] == pytest.approx(1.2)
     np.testing.assert_allclose(episode.q_executed[-1], held, atol=1e-6)
     assert np.max(np.abs(episode.q_command - episode.q_executed)) > 1e-3
+
+
+def test_the_reactive_demonstrator_watches_the_task_while_a_policy_drives(tmp_path):
+    """The DAgger expert (teleop.demonstrator: reactive) reads the robot and the box while
+    the policy drives, to know its phase, with its servo off; teleoperating, its servo is on."""
+    from wbil.diagrams.autonomy import AddLearnedPolicy
+    from wbil.diagrams.teleop import MakeTeleopDiagram
+
+    run = MakeUntrainedRun(tmp_path / "run")
+    scenario = LoadScenario("box_lift")
+    scenario.teleop.demonstrator = "reactive"
+
+    def Driver(builder, station, info):
+        return AddLearnedPolicy(builder, station, info, str(run)).GetOutputPort("q_command")
+
+    for driver, servo in ((Driver, False), (None, True)):
+        diagram, info = MakeTeleopDiagram(scenario, seed=2, driver=driver)
+        operator = diagram.GetSubsystemByName("operator")
+        assert type(operator).__name__ == "ReactiveBoxDemonstrator" and operator._servo == servo
+        assert info.style["demonstrator"] == "reactive"
+        simulator = Simulator(diagram)
+        context = operator.GetMyContextFromRoot(simulator.get_context())
+        for port in ("state", "body_poses"):
+            assert operator.GetInputPort(port).HasValue(context)
+        simulator.AdvanceTo(1.3)
+        assert operator.Memory(context).phase == "reach"
+
+
+def test_the_reactive_demonstrator_does_the_box_lift_only():
+    from wbil.diagrams.teleop import MakeTeleopDiagram
+
+    scenario = LoadScenario("trash_can")
+    scenario.teleop.demonstrator = "reactive"
+    with pytest.raises(ValueError, match="box_lift only"):
+        MakeTeleopDiagram(scenario)
+    scenario.teleop.demonstrator = "clock"
+    with pytest.raises(ValueError, match="unknown demonstrator 'clock'"):
+        MakeTeleopDiagram(scenario)

@@ -81,6 +81,12 @@ def test_teleop_bad_operator_is_a_clear_error():
         (("teleop", "--operator", "joystick"), "unknown operator 'joystick'"),
         (("teleop", "--task", "stand"), "names no task"),
         (("teleop", "--operator", "replay:/nonexistent.npz"), "/nonexistent.npz"),
+        (("teleop", "--task", "box_lift", "--demonstrator", "clock"), "--demonstrator must be one of script, reactive"),
+        (("teleop", "--task", "cloth", "--demonstrator", "reactive"), "box_lift only"),
+        (
+            ("collect", "--task", "trash_can", "--episodes", "1", "--out", "/tmp/x", "--demonstrator", "reactive"),
+            "box_lift only",
+        ),
     ):
         result = _Run(*args)
         assert result.returncode == 2, result

@@ -119,3 +119,24 @@ def test_scripted_cloth_pulls_the_cloth_off_the_cube():
     # Seed 0 uncovers 0.84 of the cube (success: >= 0.8). The pull barely clears the cube,
     # so this regression bound asks for most of it, not for the success margin.
     assert metrics["uncovered_fraction_end"] > 0.5, metrics
+
+
+@pytest.mark.slow
+def test_reactive_box_lift_goes_through_its_phases_and_lifts():
+    """The state-driven demonstrator (the DAgger expert) teleoperates the box lift as the
+    script does: reach, lower, in, lift, hold, in that order, the box up and held."""
+    scenario = _Scenario("box_lift")
+    scenario.teleop.demonstrator = "reactive"
+    holder = {}
+
+    def OnBuilt(diagram, teleop, simulator):
+        holder["operator"], holder["simulator"] = diagram.GetSubsystemByName("operator"), simulator
+
+    result = RunTeleop(scenario, seed=3, on_built=OnBuilt)
+    assert not result["fell"], result["fall_reason"]
+    assert result["success"], result["metrics"]
+    assert result["metrics"]["box_rise_max_m"] > 0.14 and result["opg_failures"] == 0
+    operator = holder["operator"]
+    memory = operator.Memory(operator.GetMyContextFromRoot(holder["simulator"].get_context()))
+    assert [phase for _, phase in memory.transitions] == ["reach", "lower", "in", "lift", "hold"]
+    assert memory.stop_press_at is not None and memory.stop_press_at < result["duration_s"]
