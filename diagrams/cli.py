@@ -285,6 +285,11 @@ def train(
     encoder: str | None = typer.Option(
         None, help="autoencoder encoder: conv (linear code) or keypoints (spatial soft-argmax); default: the config's"
     ),
+    corrective_gain: float | None = typer.Option(
+        None,
+        help="corrective episodes: the share of the gap to the label a target closes per step, "
+        "in (0, 1] (1: the label; default: the config's)",
+    ),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object with the summary"),
 ):
     """Train the autoencoder and the PB-LSTM on the successful recorded demonstrations
@@ -308,6 +313,10 @@ def train(
         if not 0.0 <= state_hold <= 1.0:
             _Fail(f"--state-hold {state_hold} is not within [0, 1]")
         config.state_hold = state_hold
+    if corrective_gain is not None:
+        if not 0.0 < corrective_gain <= 1.0:
+            _Fail(f"--corrective-gain {corrective_gain} is not within (0, 1]")
+        config.corrective_gain = corrective_gain
     try:
         summary = Train(data, out, config, progress=not as_json)
     except (EpisodeError, ValueError, FileNotFoundError) as e:

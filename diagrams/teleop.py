@@ -252,6 +252,10 @@ def RunTeleop(
         progress=progress,
     )
     pose_metrics = poses.Metrics()
+    operator_system = diagram.GetSubsystemByName("operator")
+    if isinstance(operator_system, ReactiveBoxDemonstrator):  # its phases, [t, phase] (episode metadata too)
+        memory = operator_system.Memory(operator_system.GetMyContextFromRoot(simulator.get_context()))
+        result["metrics"]["demonstrator_phases"] = [list(transition) for transition in memory.transitions]
     extra = {"trace": tracer.Arrays()} if tracer is not None else {}
     result["timing_ms"].update(
         {

@@ -140,6 +140,13 @@ class TrainConfig:
     # the executed u_t towards the label by at most the demonstrations' largest step of
     # that joint (one 10 Hz step): correct at the demonstrator's own speed.
     limit_corrective_steps: bool = True
+    # Corrective episodes: how the target is taken from the label (train.LimitCorrectiveSteps).
+    # 1: the label itself (then step-limited as above): where the policy was far from
+    # the demonstrator, every step is a largest-step jump toward it, and the network
+    # learns to move at the demonstrations' top speed there. Below 1: the executed u_t
+    # plus the label's own step plus this fraction of the remaining gap (a pull with a
+    # time constant of about 0.1 s / gain).
+    corrective_gain: float = 1.0
     # Write the figures (loss_curves.png, reconstructions.png, open_loop.png).
     figures: bool = True
 

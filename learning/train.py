@@ -246,11 +246,24 @@ def DemonstrationMaxStep(episodes: list[Episode]) -> np.ndarray | None:
     return np.maximum(largest, MIN_CORRECTIVE_STEP).astype(np.float32)
 
 
-def LimitCorrectiveSteps(targets: np.ndarray, inputs: np.ndarray, max_step: np.ndarray) -> np.ndarray:
-    """Targets u_t+1 moved from the input u_t towards the label by at most ``max_step`` per
-    joint (TrainConfig.limit_corrective_steps); the first row, never a target, is kept."""
+def LimitCorrectiveSteps(
+    targets: np.ndarray, inputs: np.ndarray, max_step: np.ndarray | None, gain: float = 1.0
+) -> np.ndarray:
+    """The targets u_t+1 of a corrective episode, from its labels and its inputs u_t (the
+    executed command); the first row, never a target, is kept.
+
+    ``gain`` (TrainConfig.corrective_gain) in (0, 1]: the target is u_t plus the label's
+    own step plus ``gain`` x (label_t - u_t), the demonstrator's motion from where the
+    policy is and a pull toward the demonstrator's posture that closes ``gain`` of the
+    gap per step. At 1 it is the label itself. The step from u_t is then limited to
+    ``max_step`` per joint (TrainConfig.limit_corrective_steps; None: not limited)."""
+    if not 0.0 < gain <= 1.0:
+        raise ValueError(f"the corrective gain must lie in (0, 1], got {gain}")
     limited = targets.copy()
-    limited[1:] = inputs[:-1] + np.clip(targets[1:] - inputs[:-1], -max_step, max_step)
+    step = targets[1:] - targets[:-1] + gain * (targets[:-1] - inputs[:-1])
+    if max_step is not None:
+        step = np.clip(step, -max_step, max_step)
+    limited[1:] = inputs[:-1] + step
     return limited
 
 
@@ -468,9 +481,9 @@ def _Train(data_dirs: list[Path], out_dir: Path, config: TrainConfig, progress: 
     command_normalizer = Normalizer.Fit(np.concatenate(commands), config.std_floor)
     inputs = InputCommands(episodes)
     max_step = DemonstrationMaxStep(episodes) if config.limit_corrective_steps else None
-    if inputs is not None and max_step is not None:
+    if inputs is not None and (max_step is not None or config.corrective_gain < 1.0):
         commands = [
-            LimitCorrectiveSteps(u, x, max_step) if e.corrective else u
+            LimitCorrectiveSteps(u, x, max_step, config.corrective_gain) if e.corrective else u
             for e, u, x in zip(episodes, commands, inputs, strict=True)
         ]
     padded_states, padded_commands = PadIdleEnd(states, commands, config.idle_end_steps)

@@ -29,8 +29,8 @@ moving in goes back to ``lower``; a box off the stand ends it (``stop``).
 Each hook point follows a reference that moves toward the phase's goal at the phase's
 speed (the distance to the goal at the phase's start over the script's duration of
 that move, times the style's slowness), slowing exponentially near the goal. The reference never lies more than
-``lead`` (3 cm) from the measured hook point: where the robot lags, the demonstrator
-waits for it. While another system drives, it is never behind the hook point on the way
+``lead`` (3 cm; while another system drives, the phase's speed times 0.25 s) from the
+measured hook point: where the robot lags, the demonstrator waits for it. While another system drives, it is never behind the hook point on the way
 to the goal either: where the robot is ahead, the demonstrator goes on from there.
 Teleoperating the robot itself (``servo=True``), the demonstrator also corrects what its
 command achieves, as ``VisualServo`` does; while another system drives the robot
@@ -83,8 +83,15 @@ class ReactiveBoxParams:
     touch_speed: float = 0.012
     # Near the goal the reference slows as gain x distance (1/s).
     arrive_gain: float = 3.0
-    # The reference lies at most this far from the measured hook point.
+    # The reference lies at most this far from the measured hook point (teleoperating).
     lead: float = 0.03
+    # While another system drives, at most the phase's speed times this far (at least
+    # driven_min_lead): the command leads the hand by about what the demonstrations'
+    # tracking lag puts between them. A fixed 3 cm lead, where the policy lagged, made
+    # labels 3 cm ahead, which a network trained on them took as 3 cm steps every 0.1 s
+    # (0.3 m/s where the demonstrator lifts at 0.04).
+    driven_lead_s: float = 0.25
+    driven_min_lead: float = 0.005
     # Phase tolerances: the hooks' distance to the phase goal that ends it.
     reach_tol: float = 0.025
     lower_tol: float = 0.015
@@ -362,14 +369,16 @@ class ReactiveBoxDemonstrator(TablisSource):
                 r = hooks[name].copy()
             d = goal - r
             dist = float(np.linalg.norm(d))
-            step = min(self._Speed(m, name, r), p.arrive_gain * dist) * self._period
+            speed = self._Speed(m, name, r)
+            step = min(speed, p.arrive_gain * dist) * self._period
             if dist > 1e-9:
                 r = r + d / dist * min(step, dist)
-            # Never further than lead from the robot: where it lags, wait for it.
+            # Never further than the lead from the robot: where it lags, wait for it.
+            lead = p.lead if self._servo else max(p.driven_min_lead, speed * p.driven_lead_s)
             offset = r - hooks[name]
             n = float(np.linalg.norm(offset))
-            if n > p.lead:
-                r = hooks[name] + offset * (p.lead / n)
+            if n > lead:
+                r = hooks[name] + offset * (lead / n)
             references[name] = r
         return references
 

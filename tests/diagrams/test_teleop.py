@@ -139,4 +139,5 @@ def test_reactive_box_lift_goes_through_its_phases_and_lifts():
     operator = holder["operator"]
     memory = operator.Memory(operator.GetMyContextFromRoot(holder["simulator"].get_context()))
     assert [phase for _, phase in memory.transitions] == ["reach", "lower", "in", "lift", "hold"]
+    assert result["metrics"]["demonstrator_phases"] == [list(t) for t in memory.transitions]
     assert memory.stop_press_at is not None and memory.stop_press_at < result["duration_s"]

@@ -283,6 +283,21 @@ def test_corrective_inputs_are_the_executed_command_and_targets_the_limited_labe
     near = LimitCorrectiveSteps(corrective.q_executed + 0.0, corrective.q_executed, np.full(45, 10.0))
     np.testing.assert_array_equal(near, corrective.q_executed)
 
+    # With a gain below 1 the target follows the label's own motion from where the policy
+    # is and closes that share of the gap per step; at 1 it is the label.
+    t = np.arange(10, dtype=np.float32)[:, None]
+    labels = np.repeat(0.01 * t, 45, axis=1)  # the demonstrator moves 0.01 rad a step
+    executed = labels - 0.3  # the policy lags 0.3 rad behind it
+    for gain in (1.0, 0.25):
+        targets = LimitCorrectiveSteps(labels, executed, None, gain)
+        np.testing.assert_allclose(targets[1:] - executed[:-1], 0.01 + gain * 0.3, atol=1e-6)
+    np.testing.assert_array_equal(
+        LimitCorrectiveSteps(corrective.q_command, corrective.q_executed, max_step, 1.0), limited
+    )
+    for bad in (0.0, 1.5):
+        with pytest.raises(ValueError, match="corrective gain"):
+            LimitCorrectiveSteps(labels, executed, None, bad)
+
     torch.manual_seed(0)
     model = PBLSTM(PBLSTMConfig(**{**SMALL.__dict__, "state_dim": 3, "command_dim": 2, "num_demos": 1}))
     recorder = _InputRecorder(model)

@@ -125,11 +125,12 @@ def _Run(demonstrator, context, t_end):
     return simulator.get_context()
 
 
-def test_the_reference_waits_for_a_robot_that_does_not_follow(box_scene):
+@pytest.mark.parametrize("servo", [False, True])
+def test_the_reference_waits_for_a_robot_that_does_not_follow(box_scene, servo):
     """The robot stands still (fixed state): the demonstrator reaches, but its hook
-    references never lie more than ``lead`` from the measured hook points, and the
+    references never lie more than the lead from the measured hook points, and the
     operator's hands start moving only at the reach."""
-    demonstrator = _Demonstrator(box_scene, servo=False)
+    demonstrator = _Demonstrator(box_scene, servo=servo)
     context = _Context(demonstrator, box_scene)
     start = demonstrator.get_output_port(0).Eval(context)
     context = _Run(demonstrator, context, 1.0)
@@ -141,9 +142,12 @@ def test_the_reference_waits_for_a_robot_that_does_not_follow(box_scene):
     context = _Run(demonstrator, context, 4.0)
     memory = demonstrator.Memory(context)
     assert memory.phase == "reach"
-    layout = box_scene[0]
-    lead = ReactiveBoxParams().lead
+    layout, params = box_scene[0], ReactiveBoxParams()
     for name, _ in HANDS:
+        # Driven, the lead is the phase's speed times driven_lead_s (about 2 cm in the
+        # reach); teleoperating, 3 cm.
+        lead = params.lead if servo else max(params.driven_min_lead, memory.speed[name] * params.driven_lead_s)
+        assert 0.01 < lead <= params.lead
         X_WHand = layout.X_WEndEffector[name]
         hook = X_WHand @ HOOK_POINT
         offset = np.linalg.norm(memory.reference[name] - hook)
