@@ -28,13 +28,15 @@ moving in goes back to ``lower``; a box off the stand ends it (``stop``).
 
 Each hook point follows a reference that moves toward the phase's goal at the phase's
 speed (the distance to the goal at the phase's start over the script's duration of
-that move, times the style's slowness), slowing exponentially near the goal. The reference never lies more than
-``lead`` (3 cm; while another system drives, the phase's speed times 0.25 s) from the
-measured hook point: where the robot lags, the demonstrator waits for it. While another system drives, it is never behind the hook point on the way
-to the goal either: where the robot is ahead, the demonstrator goes on from there.
-Teleoperating the robot itself (``servo=True``), the demonstrator also corrects what its
-command achieves, as ``VisualServo`` does; while another system drives the robot
-(DAgger), ``servo=False``: correcting a command that nobody executes only winds up.
+that move, times the style's slowness), slowing exponentially near the goal. The
+reference never lies more than the lead from the measured hook point (3 cm; while
+another system drives, the phase's speed times 0.25 s): where the robot lags, the
+demonstrator waits for it. While another system drives, the reference is never behind
+the hook point on the way to the goal either: where the robot is ahead, the
+demonstrator goes on from there. Teleoperating the robot itself (``servo=True``), the
+demonstrator also corrects what its command achieves, as ``VisualServo`` does; while
+another system drives the robot (DAgger), ``servo=False``: correcting a command that
+nobody executes only winds up.
 """
 
 from __future__ import annotations
