@@ -17,7 +17,6 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
-import numpy as np
 from pydrake.geometry import Meshcat
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import Diagram, DiagramBuilder
@@ -30,7 +29,7 @@ from wbil.systems.messages import END_EFFECTORS
 from wbil.systems.reactive_demonstrator import ReactiveBoxDemonstrator
 from wbil.systems.tablis_interface import TablisInterface, TablisInterfaceParams
 from wbil.systems.tablis_source import TablisSource
-from wbil.systems.task_demonstrators import DemonstratorStyle, MakeDemonstrator, TaskLayout
+from wbil.systems.task_demonstrators import MakeDemonstrator, StyleOf, TaskLayout
 
 SENSORS = ("right_wrist", "left_wrist", "right_ankle", "left_ankle")
 
@@ -87,7 +86,7 @@ def _MakeScriptedOperator(scenario: Scenario, station, info: StationInfo, seed: 
         return MakeDemonstrator(scenario.task, layout, seed)
     if scenario.task != "box_lift":
         raise ValueError(f"the reactive demonstrator does box_lift only, not '{scenario.task}'")
-    style = DemonstratorStyle.Sample(np.random.default_rng([seed, 7]))
+    style = StyleOf(seed)
     box = next(p for p in info.objects if p.kind == "box").handles.box_body
     end = (scenario.teleop.autonomy_duration_s or scenario.duration_s) - scenario.teleop.settle_s
     source = ReactiveBoxDemonstrator(

@@ -313,5 +313,10 @@ def MakeDemonstrator(task: str, layout: TaskLayout, seed: int) -> tuple[Scripted
     returns it with its style (a dict, for the episode metadata)."""
     if task not in DEMONSTRATIONS:
         raise ValueError(f"no scripted demonstrator for task '{task}' (have: {sorted(DEMONSTRATIONS)})")
-    style = DemonstratorStyle.Sample(np.random.default_rng([seed, 7]))
+    style = StyleOf(seed)
     return DEMONSTRATIONS[task](layout, style), asdict(style)
+
+
+def StyleOf(seed: int) -> DemonstratorStyle:
+    """The demonstrator's style drawn from ``seed`` (every demonstrator of a seed moves alike)."""
+    return DemonstratorStyle.Sample(np.random.default_rng([seed, 7]))
