@@ -157,8 +157,9 @@ class ReactiveBoxDemonstrator(TablisSource):
 
     Args:
         layout: the robot's start end-effector poses and the box's pose (``objects["box"]``).
-        style: the operator's style (its slowness scales every speed and wait; its path
-            offset, extra lift and depth move the goals as in BoxLiftDemonstration).
+        style: the operator's style (its slowness scales every speed and the hold; its
+            pause is the wait before the lift; its path offset, extra lift and depth move
+            the goals as in BoxLiftDemonstration).
         box_body_index: index of the box's body in the simulation plant (``body_poses``).
         body_poses_model: an AbstractValue of the station's ``body_poses`` output
             (``port.Allocate()``), the type of the ``body_poses`` input.
@@ -297,12 +298,12 @@ class ReactiveBoxDemonstrator(TablisSource):
         if phase == "reach" and all(o > 0.07 and u < 0.0 for o, u in rel.values()):
             return "lower"
         errors = [np.linalg.norm(hooks[name] - self._Goal(phase, name, bars)) for name, _ in HANDS]
-        waited = m.arrived_at is not None and t - m.arrived_at
+        waited = t - m.arrived_at if m.arrived_at is not None else -1.0  # since the reference arrived (s)
         if phase == "reach" and max(errors) < p.reach_tol:
             return "lower"
-        if phase == "lower" and max(errors) < p.lower_tol and waited is not False and waited >= p.settle_s:
+        if phase == "lower" and max(errors) < p.lower_tol and waited >= p.settle_s:
             return "in"
-        if phase == "in" and max(errors) < p.in_tol and waited is not False and waited >= self._style.pause:
+        if phase == "in" and max(errors) < p.in_tol and waited >= self._style.pause:
             return "lift"
         if phase == "lift" and max(errors) < p.lift_tol:
             return "hold"
