@@ -61,10 +61,10 @@ from wbil.systems.task_demonstrators import (
     HOOK_POINT,
     RECORD,
     DemonstratorStyle,
+    HookRotation,
     TaskLayout,
 )
 
-PHASES = ("start", "reach", "lower", "in", "lift", "hold", "stop")
 HANDS = (("left_hand", 1.0), ("right_hand", -1.0))
 LOCK = ("Rb-4", "Lb-4")
 
@@ -208,8 +208,13 @@ class ReactiveBoxDemonstrator(TablisSource):
 
     # --- geometry -----------------------------------------------------------------------
 
+    @property
+    def servo(self) -> bool:
+        """Whether it corrects what its own command achieves (False while another system drives)."""
+        return self._servo
+
     def Bars(self, X_WBox: RigidTransform) -> dict:
-        """By hand: (bar axis point, outward unit vector, hook orientation) for this box pose."""
+        """By hand: (bar axis point, horizontal outward unit vector) for this box pose."""
         R_WBox = X_WBox.rotation()
         out = {}
         for name, side in HANDS:
@@ -217,8 +222,12 @@ class ReactiveBoxDemonstrator(TablisSource):
             outward = side * R_WBox.matrix()[:, 1]
             outward = outward - outward[2] * np.array([0.0, 0.0, 1.0])
             outward /= max(np.linalg.norm(outward), 1e-9)
-            out[name] = (bar, outward, R_WBox @ RotationMatrix.MakeZRotation(-side * np.pi / 2))
+            out[name] = (bar, outward)
         return out
+
+    def _Below(self) -> float:
+        """How far below its bar's axis a hook point goes in (m)."""
+        return BOX_INSERT_BELOW + 0.5 * self._style.depth_extra
 
     def HookRelative(self, p_hook: np.ndarray, bar: np.ndarray, outward: np.ndarray) -> tuple[float, float]:
         """(out, up): the hook point's distance outward of and above its bar's axis (m)."""
@@ -228,8 +237,8 @@ class ReactiveBoxDemonstrator(TablisSource):
     def _Goal(self, phase: str, name: str, bars: dict) -> np.ndarray:
         """The hook point's goal (world) in ``phase``."""
         s = self._style
-        bar, outward, _ = bars[name]
-        below = BOX_INSERT_BELOW + 0.5 * s.depth_extra
+        bar, outward = bars[name]
+        below = self._Below()
         up = np.array([0.0, 0.0, 1.0])
         if phase == "reach":
             return bar + (BOX_APPROACH_OUT + s.path_offset) * outward + (BOX_APPROACH_ABOVE + s.lift_extra) * up
@@ -274,7 +283,7 @@ class ReactiveBoxDemonstrator(TablisSource):
         p = self._p
         bars = self.Bars(X_WBox)
         rise = float(X_WBox.translation()[2]) - self._box_z0
-        rel = {name: self.HookRelative(hooks[name], *bars[name][:2]) for name, _ in HANDS}
+        rel = {name: self.HookRelative(hooks[name], *bars[name]) for name, _ in HANDS}
         engaged = all(abs(o) < p.engaged_out and -p.engaged_below[0] < u < p.engaged_below[1] for o, u in rel.values())
         slipped = any(abs(o) > p.slipped_out for o, _ in rel.values())
         phase = m.phase
@@ -284,7 +293,7 @@ class ReactiveBoxDemonstrator(TablisSource):
             return "stop"
         if phase == "hold":
             return "hold"
-        below = BOX_INSERT_BELOW + 0.5 * self._style.depth_extra
+        below = self._Below()
         up_in_hooks = rise > p.box_up and not slipped
         if (phase in ("reach", "lower") and engaged) or (phase in ("reach", "lower", "in") and up_in_hooks):
             return "lift"  # the hooks are under the bars, or the box is up in them
@@ -336,9 +345,8 @@ class ReactiveBoxDemonstrator(TablisSource):
             m.phase, m.phase_since, m.arrived_at = phase, t, None
             if phase not in ("start", "hold", "stop"):
                 for name, _ in HANDS:
-                    goal, r = self._Goal(phase, name, bars), m.reference[name]
-                    if not self._servo and np.linalg.norm(goal - hooks[name]) < np.linalg.norm(goal - r):
-                        r = hooks[name]
+                    goal = self._Goal(phase, name, bars)
+                    r = self._Origin(goal, m.reference[name], hooks[name])
                     m.speed[name] = self._PhaseSpeed(phase, float(np.linalg.norm(goal - r)))
         p = self._p
         if m.phase == "hold" and m.stop_press_at is None and t - m.phase_since >= p.hold_s * self._style.slowness:
@@ -358,18 +366,22 @@ class ReactiveBoxDemonstrator(TablisSource):
                 m.correction[name] = np.clip(c, -p.servo_limit, p.servo_limit)
         state.get_mutable_abstract_state(self._memory_index).set_value(m)
 
+    def _Origin(self, goal: np.ndarray, r: np.ndarray, hook: np.ndarray) -> np.ndarray:
+        """Where the reference goes on from: ``r``, or, under a driver, the measured hook
+        where it is nearer the goal (never behind a robot that someone else drives).
+        (Teleoperating, the servo's correction puts the robot ahead of the reference at
+        times; following it there would wind the two up.)"""
+        if not self._servo and np.linalg.norm(goal - hook) < np.linalg.norm(goal - r):
+            return hook.copy()
+        return r
+
     def StepReferences(self, m: _Memory, hooks: dict, bars: dict) -> dict:
         """The hook-point references one period on in memory ``m``'s phase (by hand)."""
         p = self._p
         references = {}
         for name, _ in HANDS:
             goal = self._Goal(m.phase, name, bars)
-            r = m.reference[name]
-            # Never behind a robot that someone else drives (on its way to the goal).
-            # (Teleoperating, the servo's correction puts the robot ahead of the
-            # reference at times; following it there would wind the two up.)
-            if not self._servo and np.linalg.norm(goal - hooks[name]) < np.linalg.norm(goal - r):
-                r = hooks[name].copy()
+            r = self._Origin(goal, m.reference[name], hooks[name])
             d = goal - r
             dist = float(np.linalg.norm(d))
             speed = self._Speed(m, name, r)
@@ -389,7 +401,7 @@ class ReactiveBoxDemonstrator(TablisSource):
 
     def _HookRotation(self, name: str) -> RotationMatrix:
         side = dict(HANDS)[name]
-        return self._layout.objects["box"].rotation() @ RotationMatrix.MakeZRotation(-side * np.pi / 2)
+        return HookRotation(self._layout.objects["box"].rotation(), side)
 
     def StateOf(self, t: float, m: _Memory) -> OperatorState:
         """The operator's state at ``t`` for the demonstrator's memory ``m``."""

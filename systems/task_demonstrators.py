@@ -193,6 +193,12 @@ BOX_INSERT_BELOW = 0.035
 BOX_LIFT = 0.13
 
 
+def HookRotation(R_WBox: RotationMatrix, side: float) -> RotationMatrix:
+    """The locked hand's orientation that points its hook at the box from the handle on
+    ``side`` (+1 left, -1 right): the hand's +x (the fingers) back at the box, its z up."""
+    return R_WBox @ RotationMatrix.MakeZRotation(-side * np.pi / 2)
+
+
 def BoxLiftDemonstration(layout: TaskLayout, style: DemonstratorStyle) -> ScriptedOperator:
     """Lock the fingers (Rb-4, Lb-4) and turn the hands so that the hooks point at the box
     (the palms face the handles from outside, fingers level); bring each hook point
@@ -210,8 +216,7 @@ def BoxLiftDemonstration(layout: TaskLayout, style: DemonstratorStyle) -> Script
     for name, side in (("left_hand", 1.0), ("right_hand", -1.0)):
         bar = X_WBox @ np.array([0.0, side * HANDLE_Y, HANDLE_Z])
         outward = side * R_WBox.matrix()[:, 1]  # from the box toward this handle
-        # The hand's +x (the fingers) points back at the box, its z up the arm.
-        R_hook = R_WBox @ RotationMatrix.MakeZRotation(-side * np.pi / 2)
+        R_hook = HookRotation(R_WBox, side)
         hands[name] = (bar, outward, R_hook)
     plan = _Plan(layout, style)
     p0 = {name: layout.X_WEndEffector[name].translation() for name in hands}

@@ -121,7 +121,7 @@ def test_the_reactive_demonstrator_watches_the_task_while_a_policy_drives(tmp_pa
     for driver, servo in ((Driver, False), (None, True)):
         diagram, info = MakeTeleopDiagram(scenario, seed=2, driver=driver)
         operator = diagram.GetSubsystemByName("operator")
-        assert type(operator).__name__ == "ReactiveBoxDemonstrator" and operator._servo == servo
+        assert type(operator).__name__ == "ReactiveBoxDemonstrator" and operator.servo == servo
         assert info.style["demonstrator"] == "reactive"
         simulator = Simulator(diagram)
         context = operator.GetMyContextFromRoot(simulator.get_context())
