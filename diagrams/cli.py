@@ -290,6 +290,11 @@ def train(
         help="corrective episodes: the share of the gap to the label a target closes per step, "
         "in (0, 1] (1: the label; default: the config's)",
     ),
+    ensemble: int | None = typer.Option(
+        None,
+        help="PB-LSTMs trained from seeds seed, seed + 1, ... whose predictions the policy averages "
+        "(default: the config's)",
+    ),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object with the summary"),
 ):
     """Train the autoencoder and the PB-LSTM on the successful recorded demonstrations
@@ -317,6 +322,10 @@ def train(
         if not 0.0 < corrective_gain <= 1.0:
             _Fail(f"--corrective-gain {corrective_gain} is not within (0, 1]")
         config.corrective_gain = corrective_gain
+    if ensemble is not None:
+        if ensemble < 1:
+            _Fail(f"--ensemble {ensemble} must be at least 1")
+        config.ensemble = ensemble
     try:
         summary = Train(data, out, config, progress=not as_json)
     except (EpisodeError, ValueError, FileNotFoundError) as e:

@@ -4,7 +4,10 @@
 and lists (loadable with ``torch.load(weights_only=True)``): the state dict, the
 config the model was built from, the checkpoint version, and for the PB-LSTM the
 normalization statistics, wrench scales, the robot's joint and sensor names and
-the demonstrations each PB row belongs to.
+the demonstrations each PB row belongs to. An ensemble run (``TrainConfig.ensemble``)
+keeps its first PB-LSTM there as for a single network and the others, which share the
+autoencoder, the statistics and the demonstrations, under ``extra_members`` (config
+and state dict each); a run without that key is a single network.
 """
 
 from __future__ import annotations
@@ -45,6 +48,9 @@ class Run:
     # Episode file of each PB row, and its demonstrator style.
     demos: list[str] = field(default_factory=list)
     styles: list[dict] = field(default_factory=list)
+    # The other PB-LSTMs of an ensemble run (same data and autoencoder, other seeds);
+    # the policy averages their predictions with ``pblstm``'s.
+    extra_pblstms: list[PBLSTM] = field(default_factory=list)
 
 
 def SaveRun(out_dir: str | os.PathLike, run: Run) -> tuple[Path, Path]:
@@ -71,6 +77,7 @@ def SaveRun(out_dir: str | os.PathLike, run: Run) -> tuple[Path, Path]:
         "sensor_names": list(run.sensor_names),
         "demos": list(run.demos),
         "styles": [dict(s) for s in run.styles],
+        "extra_members": [{"config": asdict(m.config), "state_dict": m.state_dict()} for m in run.extra_pblstms],
     }
     paths = out_dir / AUTOENCODER_FILE, out_dir / PBLSTM_FILE
     for data, path in zip((autoencoder, pblstm), paths, strict=True):
@@ -125,6 +132,18 @@ def LoadRun(run_dir: str | os.PathLike) -> Run:
         pblstm = PBLSTM(PBLSTMConfig(**lstm["config"]))
         pblstm.load_state_dict(lstm["state_dict"])
         CheckLayerStructure(pblstm)
+        extra = []
+        for member in lstm.get("extra_members", []):
+            model = PBLSTM(PBLSTMConfig(**member["config"]))
+            model.load_state_dict(member["state_dict"])
+            CheckLayerStructure(model)
+            if (model.config.state_dim, model.config.command_dim, model.config.num_demos) != (
+                pblstm.config.state_dim,
+                pblstm.config.command_dim,
+                pblstm.config.num_demos,
+            ):
+                raise ValueError("an ensemble member's sizes differ from the first network's")
+            extra.append(model.eval())
     except (TypeError, KeyError, RuntimeError, ValueError) as error:
         detail = str(error) if len(str(error)) < 400 else str(error)[:400] + " ..."
         raise CheckpointError(f"{run_dir}: the checkpoints do not fit their models ({detail})") from error
@@ -147,21 +166,24 @@ def LoadRun(run_dir: str | os.PathLike) -> Run:
         sensor_names=tuple(lstm["sensor_names"]),
         demos=list(lstm["demos"]),
         styles=list(lstm["styles"]),
+        extra_pblstms=extra,
     )
 
 
-def MakeUntrainedRun(out_dir: str | os.PathLike, num_demos: int = 2, seed: int = 0) -> Path:
+def MakeUntrainedRun(out_dir: str | os.PathLike, num_demos: int = 2, seed: int = 0, ensemble: int = 1) -> Path:
     """Saves freshly initialized models with identity-like normalization (mean 0, std 1)
-    into ``out_dir`` (for benchmarks and tests); returns ``out_dir``."""
+    into ``out_dir`` (for benchmarks and tests), with ``ensemble`` PB-LSTMs; returns
+    ``out_dir``."""
     torch.manual_seed(seed)
     autoencoder = AutoEncoder()
     config = PBLSTMConfig(num_demos=num_demos)
-    pblstm = PBLSTM(config)
+    pblstm, *extra = [PBLSTM(config) for _ in range(max(1, ensemble))]
     with torch.no_grad():
-        pblstm.pb.normal_(0.0, 0.1)
+        for model in [pblstm, *extra]:
+            model.pb.normal_(0.0, 0.1)
     state = Normalizer(torch.zeros(config.state_dim).numpy(), torch.ones(config.state_dim).numpy())
     command = Normalizer(torch.zeros(config.command_dim).numpy(), torch.ones(config.command_dim).numpy())
-    run = Run(autoencoder, pblstm, state, command, force_scale=100.0, torque_scale=10.0)
+    run = Run(autoencoder, pblstm, state, command, force_scale=100.0, torque_scale=10.0, extra_pblstms=extra)
     run.demos = [f"untrained_{k}" for k in range(num_demos)]
     run.styles = [{} for _ in range(num_demos)]
     SaveRun(out_dir, run)

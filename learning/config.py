@@ -93,6 +93,13 @@ class TrainConfig:
     lr: float = 1e-3
     # The parametric biases get their own (larger) step: each row sees only its demo.
     pb_lr: float = 1e-2
+    # Ensemble: how many PB-LSTMs learn the same sequences on the one autoencoder, member
+    # k from seed + k. The policy averages their predicted next step (learning/policy.py).
+    # One network's closed loop varies much with its training seed (docs/learning.md,
+    # "An ensemble of PB-LSTMs"); their mean fell less often. Up to num_threads members
+    # train at once, each in a process of its own; each gets the PB-LSTM's share of the
+    # budget divided by the rounds that takes (4 members on 2 cores: 2 rounds).
+    ensemble: int = 4
     # Demonstrations per minibatch.
     batch: int = 16
     # Truncated BPTT window (steps); the LSTM state is carried (detached) across windows.

@@ -7,7 +7,8 @@ the paper's loop once per control period (10 Hz):
 2. s_t = (z_t, scaled wrenches), u_t = the command the policy output last step
    (q_measured on the first step), both z-scored with the training statistics;
 3. one PB-LSTM step with the carried LSTM state (h, c) gives
-   (\hat s_{t+1}, \hat u_{t+1}) = h(s_t, u_t, p);
+   (\hat s_{t+1}, \hat u_{t+1}) = h(s_t, u_t, p) (for an ensemble run, the mean over
+   its networks, each with its own (h, c) and p);
 4. return the de-normalized \hat u_{t+1} as the joint command.
 
 The parametric bias p is ``fixed`` (a given p, by default the mean of the training
@@ -25,19 +26,45 @@ import torch
 from wbil.learning.checkpoint import LoadRun, Run
 from wbil.learning.config import PolicyConfig
 from wbil.learning.episodes import IMAGE_HEIGHT, IMAGE_WIDTH, SENSOR_NAMES
-from wbil.learning.models import ImagesToTensor, WrenchFeatures
+from wbil.learning.models import PBLSTM, ImagesToTensor, WrenchFeatures
 from wbil.models.jaxon import JOINT_NAMES
 
 PB_MODES = ("fixed", "online")
 
 
+class _Member:
+    """One PB-LSTM of a run and its run-time state: the parametric bias in use, its
+    bounds, the LSTM state, and the online window of past (LSTM state, s, u)."""
+
+    def __init__(self, model: PBLSTM, initial_pb: torch.Tensor | None, config: PolicyConfig):
+        for parameter in model.parameters():
+            parameter.requires_grad_(False)
+        self.model = model
+        training_pb = model.pb.detach().clone()
+        self.pb_lower = training_pb.min(dim=0).values - config.pb_margin
+        self.pb_upper = training_pb.max(dim=0).values + config.pb_margin
+        self.initial_pb = training_pb.mean(dim=0) if initial_pb is None else initial_pb
+        self.window_length = max(1, config.window)
+        self.Reset()
+
+    def Reset(self) -> None:
+        self.pb = self.initial_pb.clone()
+        self.hidden = None
+        self.window = collections.deque(maxlen=self.window_length)
+
+
 class Policy:
     r"""A loaded PB-LSTM policy with its recurrent state.
 
+    A run may hold an ensemble of PB-LSTMs trained on the same autoencoder and data
+    with different seeds (``TrainConfig.ensemble``). Each keeps its own LSTM state and
+    parametric bias; the policy's prediction is the mean of theirs (normalized units),
+    and that mean is every member's u_t at the next step.
+
     Online parametric bias (``config.pb_mode == "online"``, after Tani's RNNPB
-    recognition): the policy keeps the last W = ``config.window`` steps' inputs
-    (s_\tau, u_\tau) and the LSTM state before the oldest of them. Before each step
-    (every ``update_every`` steps, once W >= 1 past steps are known) it takes
+    recognition), per member: the policy keeps the last W = ``config.window`` steps'
+    inputs (s_\tau, u_\tau) and the LSTM state before the oldest of them. Before each
+    step (every ``update_every`` steps, once W >= 1 past steps are known) it takes
     ``config.iterations`` gradient steps on p alone, the network weights frozen:
 
     .. math::
@@ -66,19 +93,20 @@ class Policy:
             raise ValueError(f"pb_mode {self.config.pb_mode!r} is not one of {PB_MODES}")
         if self.config.num_threads is not None:
             torch.set_num_threads(self.config.num_threads)
-        for parameter in list(run.autoencoder.parameters()) + list(run.pblstm.parameters()):
+        for parameter in run.autoencoder.parameters():
             parameter.requires_grad_(False)
-        training_pb = run.pblstm.pb.detach().clone()
-        margin = self.config.pb_margin
-        self.pb_lower = training_pb.min(dim=0).values - margin
-        self.pb_upper = training_pb.max(dim=0).values + margin
+        models = [run.pblstm, *run.extra_pblstms]
+        initial = None
         if self.config.pb is not None:
             initial = torch.as_tensor(self.config.pb, dtype=torch.float32)
             if initial.shape != (run.pblstm.config.pb_dim,):
                 raise ValueError(f"pb {self.config.pb} must have {run.pblstm.config.pb_dim} entries")
-        else:
-            initial = training_pb.mean(dim=0)
-        self._initial_pb = initial
+            if len(models) > 1:
+                raise ValueError(
+                    f"pb {self.config.pb} is a point in one network's PB space; this run is an ensemble of "
+                    f"{len(models)} networks, each with its own (use the default, each network's mean PB)"
+                )
+        self._members = [_Member(model, initial, self.config) for model in models]
         self._state_mean = torch.as_tensor(run.state_normalizer.mean)
         self._state_std = torch.as_tensor(run.state_normalizer.std)
         self._command_mean = torch.as_tensor(run.command_normalizer.mean)
@@ -87,8 +115,28 @@ class Policy:
 
     @property
     def pb(self) -> np.ndarray:
-        """The parametric bias in use."""
-        return self._pb.numpy().copy()
+        """The parametric bias in use (of the first network of an ensemble)."""
+        return self._members[0].pb.numpy().copy()
+
+    @property
+    def pbs(self) -> np.ndarray:
+        """The parametric bias in use of each network, (networks, pb_dim)."""
+        return torch.stack([m.pb for m in self._members]).numpy().copy()
+
+    @property
+    def pb_lower(self) -> torch.Tensor:
+        """Lower bound of the online PB (of the first network)."""
+        return self._members[0].pb_lower
+
+    @property
+    def pb_upper(self) -> torch.Tensor:
+        """Upper bound of the online PB (of the first network)."""
+        return self._members[0].pb_upper
+
+    @property
+    def ensemble_size(self) -> int:
+        """How many PB-LSTMs the policy averages (1: a single network)."""
+        return len(self._members)
 
     @property
     def steps(self) -> int:
@@ -107,14 +155,12 @@ class Policy:
         measured ones (the balance controller solves its own leg IK): the measured
         posture as u_0 is off the training data, and the policy then stays put. Without
         it the first step uses q_measured."""
-        self._pb = self._initial_pb.clone()
-        self._hidden = None
+        for member in self._members:
+            member.Reset()
         self._previous_command = None if command is None else torch.as_tensor(np.asarray(command, dtype=np.float32))
         self._predicted_state = None
         self._prediction_error = float("nan")
         self._steps = 0
-        # Past steps: (LSTM state before the step, s, u), normalized.
-        self._window = collections.deque(maxlen=max(1, self.config.window))
 
     def _StateVector(self, image_rgb: np.ndarray, wrenches: np.ndarray) -> torch.Tensor:
         latent = self.run.autoencoder.Encode(ImagesToTensor(image_rgb))[0]
@@ -150,34 +196,46 @@ class Policy:
         if self._predicted_state is not None:
             self._prediction_error = float(torch.sqrt(torch.mean((state - self._predicted_state) ** 2)))
         online = self.config.pb_mode == "online"
-        before = (self._pb, self._hidden)
-        if online and self._window and self._steps % max(1, self.config.update_every) == 0:
-            self.UpdatePB(state)
+        before = [(m.pb, m.hidden) for m in self._members]
+        outputs = []
+        for member in self._members:
+            if online and member.window and self._steps % max(1, self.config.update_every) == 0:
+                self._UpdateMemberPB(member, state)
+            with torch.no_grad():
+                outputs.append(member.model.Step(state, command, member.pb, member.hidden))
         with torch.no_grad():
-            predicted_state, predicted_command, hidden = self.run.pblstm.Step(state, command, self._pb, self._hidden)
+            predicted_state = torch.stack([o[0] for o in outputs]).mean(dim=0)
+            predicted_command = torch.stack([o[1] for o in outputs]).mean(dim=0)
             q_next = predicted_command * self._command_std + self._command_mean
         if not bool(torch.all(torch.isfinite(q_next))):
-            self._pb, self._hidden = before
+            for member, (pb, hidden) in zip(self._members, before, strict=True):
+                member.pb, member.hidden = pb, hidden
             return q_next.double().numpy()
-        if online:
-            self._window.append((self._hidden, state, command))
-        self._hidden = hidden
+        for member, output in zip(self._members, outputs, strict=True):
+            if online:
+                member.window.append((member.hidden, state, command))
+            member.hidden = output[2]
         self._previous_command = q_next
         self._predicted_state = predicted_state
         self._steps += 1
         return q_next.double().numpy()
 
     def UpdatePB(self, current_state: torch.Tensor) -> float:
-        """The online PB update (see the class docstring) with the newest observed s
-        ``current_state`` (normalized); returns the window error E after the update."""
-        hidden0 = self._window[0][0]
-        states = torch.stack([entry[1] for entry in self._window]).unsqueeze(0)
-        commands = torch.stack([entry[2] for entry in self._window]).unsqueeze(0)
+        """The online PB update (see the class docstring) of every network with the newest
+        observed s ``current_state`` (normalized); returns the mean window error E after
+        the update (nan before any past step is known)."""
+        errors = [self._UpdateMemberPB(m, current_state) for m in self._members if m.window]
+        return float(np.mean(errors)) if errors else float("nan")
+
+    def _UpdateMemberPB(self, member: _Member, current_state: torch.Tensor) -> float:
+        hidden0 = member.window[0][0]
+        states = torch.stack([entry[1] for entry in member.window]).unsqueeze(0)
+        commands = torch.stack([entry[2] for entry in member.window]).unsqueeze(0)
         targets = torch.cat([states[:, 1:], current_state.view(1, 1, -1)], dim=1)
-        pb = self._pb.clone()
+        pb = member.pb.clone()
         for _ in range(self.config.iterations):
             pb.requires_grad_(True)
-            predicted, _, _ = self.run.pblstm(states, commands, pb.view(1, -1), hidden0)
+            predicted, _, _ = member.model(states, commands, pb.view(1, -1), hidden0)
             error = torch.mean((predicted - targets) ** 2)
             (gradient,) = torch.autograd.grad(error, pb)
             with torch.no_grad():
@@ -185,13 +243,13 @@ class Policy:
                 norm = float(torch.linalg.norm(change))
                 if norm > self.config.max_step:
                     change *= self.config.max_step / norm
-                pb = torch.maximum(torch.minimum(pb + change, self.pb_upper), self.pb_lower).detach()
+                pb = torch.maximum(torch.minimum(pb + change, member.pb_upper), member.pb_lower).detach()
         with torch.no_grad():
-            predicted, _, hidden = self.run.pblstm(states, commands, pb.view(1, -1), hidden0)
+            predicted, _, hidden = member.model(states, commands, pb.view(1, -1), hidden0)
             error = float(torch.mean((predicted - targets) ** 2))
         if np.isfinite(error) and bool(torch.all(torch.isfinite(pb))):
-            self._pb = pb
-            self._hidden = hidden
+            member.pb = pb
+            member.hidden = hidden
         return error
 
 

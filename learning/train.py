@@ -11,7 +11,9 @@ Learning"):
    learns (s_{t+1}, u_{t+1}) = h(s_t, u_t, p_k) with Adam on the MSE of the
    next-step prediction (teacher forcing, truncated BPTT with the LSTM state
    carried across windows), each demonstration k with its own parametric bias
-   p_k, initialized to 0 and learned with the weights.
+   p_k, initialized to 0 and learned with the weights. With ``config.ensemble`` > 1
+   several PB-LSTMs learn the same sequences from different seeds, in parallel
+   processes (TrainEnsemble, learning/train_member.py); the policy averages them.
 
 The run folder gets ``autoencoder.pt``, ``pblstm.pt``, ``train_summary.json`` and
 the figures ``loss_curves.png``, ``reconstructions.png``, ``open_loop.png`` and
@@ -20,10 +22,14 @@ the figures ``loss_curves.png``, ``reconstructions.png``, ``open_loop.png`` and
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import json
 import math
 import os
+import subprocess
+import sys
+import tempfile
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -399,6 +405,55 @@ def TrainPBLSTM(
     return model, history
 
 
+def _RunMember(job: tuple[Path, Path, Path, dict]) -> None:
+    job_path, result_path, log_path, env = job
+    with open(log_path, "w") as log:
+        command = [sys.executable, "-m", "wbil.learning.train_member", str(job_path), str(result_path)]
+        returncode = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT, env=env).returncode
+    if returncode != 0:
+        tail = log_path.read_text()[-2000:]
+        raise RuntimeError(f"PB-LSTM ensemble member {job_path.stem} failed (exit {returncode}):\n{tail}")
+
+
+def TrainEnsemble(
+    sequences: Sequences,
+    config: TrainConfig,
+    time_budget_s: float | None = None,
+    progress: bool = True,
+) -> list[tuple[PBLSTM, dict]]:
+    """Trains ``config.ensemble`` PB-LSTMs on ``sequences``, member k with seed
+    ``config.seed + k`` (member 0 is the network TrainPBLSTM makes with the config's own
+    seed). A single network trains in this process. An ensemble trains in up to
+    ``config.num_threads`` processes at once (``python -m wbil.learning.train_member``,
+    one torch thread each); each member gets ``time_budget_s`` divided by the rounds
+    that takes. Returns [(model, history)] in member order; RuntimeError with the
+    member's output when one fails."""
+    count = max(1, int(config.ensemble))
+    if count == 1:
+        return [TrainPBLSTM(sequences, config, time_budget_s, progress)]
+    workers = max(1, min(count, config.num_threads))
+    budget = None if time_budget_s is None else time_budget_s / math.ceil(count / workers)
+    threads = str(max(1, config.pblstm_threads))
+    env = {**os.environ, "OMP_NUM_THREADS": threads, "MKL_NUM_THREADS": threads, "OMP_WAIT_POLICY": "PASSIVE"}
+    with tempfile.TemporaryDirectory(prefix="wbil_ensemble_") as temp:
+        jobs = []
+        for k in range(count):
+            job_path = Path(temp) / f"member_{k}.pt"
+            member_config = dataclasses.replace(config, seed=config.seed + k)
+            torch.save({"sequences": sequences, "config": member_config, "budget": budget}, job_path)
+            jobs.append((job_path, Path(temp) / f"result_{k}.pt", Path(temp) / f"member_{k}.log", env))
+        with concurrent.futures.ThreadPoolExecutor(workers) as pool:
+            for _ in tqdm(pool.map(_RunMember, jobs), total=count, desc="pb-lstm ensemble", disable=not progress):
+                pass
+        members = []
+        for _, result_path, _, _ in jobs:
+            result = torch.load(result_path, map_location="cpu", weights_only=True)
+            model = PBLSTM(PBLSTMConfig(**result["config"]))
+            model.load_state_dict(result["state_dict"])
+            members.append((model.eval(), result["history"]))
+    return members
+
+
 @torch.no_grad()
 def OneStepPredictions(model: PBLSTM, sequences: Sequences, k: int) -> tuple[np.ndarray, np.ndarray]:
     """Teacher-forced one-step predictions (normalized) of demo ``k``: rows t predict step t+1."""
@@ -494,8 +549,10 @@ def _Train(data_dirs: list[Path], out_dir: Path, config: TrainConfig, progress: 
 
     lstm_budget = max(1.0, budget_end - config.reserve_s - time.monotonic())
     torch.set_num_threads(config.pblstm_threads)
-    pblstm, lstm_history = TrainPBLSTM(sequences, config, lstm_budget, progress)
-    timings["pblstm_s"] = lstm_history["seconds"]
+    t = time.monotonic()
+    members = TrainEnsemble(sequences, config, lstm_budget, progress)
+    (pblstm, lstm_history), extra = members[0], [model for model, _ in members[1:]]
+    timings["pblstm_s"] = time.monotonic() - t
 
     run = Run(
         autoencoder=autoencoder,
@@ -506,6 +563,7 @@ def _Train(data_dirs: list[Path], out_dir: Path, config: TrainConfig, progress: 
         torque_scale=config.torque_scale,
         demos=names,
         styles=[e.metadata.style for e in episodes],
+        extra_pblstms=extra,
     )
     SaveRun(out_dir, run)
 
@@ -544,6 +602,11 @@ def _Train(data_dirs: list[Path], out_dir: Path, config: TrainConfig, progress: 
             "command_loss": lstm_history["command_loss"],
             "teacher_forced_mse": TeacherForcedMse(pblstm, sequences),
             "layers": LayerStructure(pblstm),
+            # An ensemble's members (the figures and the fields above are member 0's).
+            "ensemble": len(members),
+            "member_epochs": [h["epochs"] for _, h in members],
+            "member_seconds": [h["seconds"] for _, h in members],
+            "member_teacher_forced_mse": [TeacherForcedMse(m, sequences) for m, _ in members],
         },
         "pb": {name: pb[k].tolist() for k, name in enumerate(names)},
         "styles": {name: e.metadata.style for name, e in zip(names, episodes, strict=True)},

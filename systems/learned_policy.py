@@ -39,7 +39,7 @@ class PolicyStatus:
 
     # Wall time of the last tick (ms): input evaluation, encoding, LSTM step, PB update.
     step_ms: float = 0.0
-    # Parametric bias in use.
+    # Parametric bias in use (of the first network of an ensemble run; Policy.pbs has all).
     pb: np.ndarray = field(default_factory=lambda: np.zeros(0))
     # Ticks run (with a camera image), and those whose prediction (or input) was not
     # finite, the last good command held.
@@ -168,14 +168,16 @@ def BenchPolicyStep(run_dir=None, steps: int = 200, config: PolicyConfig | None 
     """Wall time (ms) of ``steps`` LearnedPolicy ticks with fixed inputs (a synthetic scene
     image, standing wrenches, the reset posture), as reported on ``policy_status``.
 
-    ``run_dir`` None: a freshly initialized model saved to a temporary run folder.
+    ``run_dir`` None: a freshly initialized model saved to a temporary run folder, with
+    as many PB-LSTMs as the training configuration's ensemble.
     """
     from wbil.learning.checkpoint import MakeUntrainedRun
+    from wbil.learning.config import TrainConfig
     from wbil.learning.synthetic import MakeSyntheticEpisode
 
     with tempfile.TemporaryDirectory(prefix="wbil_bench_") as temp:
         if run_dir is None:
-            run_dir = MakeUntrainedRun(Path(temp) / "run")
+            run_dir = MakeUntrainedRun(Path(temp) / "run", ensemble=TrainConfig().ensemble)
         policy = LoadPolicy(run_dir, config)
         episode = MakeSyntheticEpisode(length=2, seed=0)
         dut = LearnedPolicy(policy, episode.q_command[0], LearnedPolicyParams())

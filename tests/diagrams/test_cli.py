@@ -164,6 +164,9 @@ def test_probe_and_train_options_give_clear_errors(tmp_path):
     result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--encoder", "fc")
     assert result.returncode == 2, result
     assert "--encoder 'fc' is not one of conv, keypoints" in result.stderr and "Traceback" not in result.stderr
+    result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--ensemble", "0")
+    assert result.returncode == 2, result
+    assert "--ensemble 0 must be at least 1" in result.stderr and "Traceback" not in result.stderr
 
 
 def test_probe_json_on_a_small_run(tmp_path):

@@ -169,3 +169,58 @@ def test_online_pb_recognizes_the_style():
         distances = [np.linalg.norm(policy.pb - c) for c in centers]
         assert distances[style] < distances[1 - style], (style, start, policy.pb, centers)
         assert distances[style] < 0.6 * np.linalg.norm(start - centers[style])
+
+
+@pytest.fixture(scope="module")
+def ensemble_dir(tmp_path_factory):
+    return MakeUntrainedRun(tmp_path_factory.mktemp("ensemble"), num_demos=3, ensemble=3)
+
+
+def test_an_ensemble_run_round_trips_and_its_policy_averages_its_networks(ensemble_dir, episode):
+    run = LoadRun(ensemble_dir)
+    assert len(run.extra_pblstms) == 2
+    policy = Policy(run)
+    assert policy.ensemble_size == 3 and policy.pbs.shape == (3, 2)
+    models = [run.pblstm, *run.extra_pblstms]
+    pbs = [m.pb.detach().mean(dim=0) for m in models]
+    np.testing.assert_allclose(policy.pbs, torch.stack(pbs).numpy())
+    hiddens = [None] * 3
+    command = episode.q_measured[0]
+    for t in range(3):
+        q = policy.Step(episode.image[t], episode.wrench[t], episode.q_measured[t])
+        # By hand: each network from the same s and the same u (the mean of the last step),
+        # with its own LSTM state; the command is the mean of their predictions.
+        with torch.no_grad():
+            latent = run.autoencoder.Encode(ImagesToTensor(episode.image[t]))[0].numpy()
+            s = run.state_normalizer.Normalize(np.concatenate([latent, WrenchFeatures(episode.wrench[t], 100.0, 10.0)]))
+            u = run.command_normalizer.Normalize(command)
+            outputs = [
+                m.Step(torch.from_numpy(s), torch.from_numpy(u.astype(np.float32)), pb, h)
+                for m, pb, h in zip(models, pbs, hiddens, strict=True)
+            ]
+        hiddens = [o[2] for o in outputs]
+        single = [run.command_normalizer.Denormalize(o[1].numpy()) for o in outputs]
+        np.testing.assert_allclose(q, np.mean(single, axis=0), rtol=1e-5, atol=1e-5)
+        assert not np.allclose(single[0], single[1])  # the networks differ
+        command = q.astype(np.float32)
+
+
+def test_an_ensemble_refuses_one_fixed_pb_and_runs_online(ensemble_dir, episode):
+    with pytest.raises(ValueError, match="ensemble of 3 networks"):
+        LoadPolicy(ensemble_dir, PolicyConfig(pb=[0.3, -0.2]))
+    online = LoadPolicy(ensemble_dir, PolicyConfig(pb_mode="online", window=4, step_size=5.0))
+    start = online.pbs
+    for t in range(6):
+        assert np.all(np.isfinite(online.Step(episode.image[t], episode.wrench[t], episode.q_measured[t])))
+    assert np.all(np.any(np.abs(online.pbs - start) > 1e-6, axis=1)), "every network's PB was re-estimated"
+
+
+def test_a_damaged_ensemble_member_is_refused(tmp_path, ensemble_dir):
+    data = torch.load(ensemble_dir / PBLSTM_FILE, weights_only=True)
+    data["extra_members"][1]["config"]["lstm_hidden"] = 64
+    folder = tmp_path / "damaged"
+    folder.mkdir()
+    (folder / AUTOENCODER_FILE).write_bytes((ensemble_dir / AUTOENCODER_FILE).read_bytes())
+    torch.save(data, folder / PBLSTM_FILE)
+    with pytest.raises(CheckpointError, match="do not fit"):
+        LoadPolicy(folder)

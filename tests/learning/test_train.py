@@ -4,6 +4,7 @@ import time
 import numpy as np
 import pytest
 import torch
+from wbil.learning.checkpoint import LoadRun
 from wbil.learning.config import (
     AUTOENCODER_FILE,
     PBLSTM_FILE,
@@ -15,19 +16,23 @@ from wbil.learning.config import (
 from wbil.learning.episodes import WriteEpisode
 from wbil.learning.models import Normalizer
 from wbil.learning.synthetic import MakeSyntheticEpisode
-from wbil.learning.train import MakeSequences, TeacherForcedMse, Train, TrainPBLSTM
+from wbil.learning.train import MakeSequences, TeacherForcedMse, Train, TrainEnsemble, TrainPBLSTM
 
 SMALL = PBLSTMConfig(input_widths=[32] * 4, lstm_hidden=32, output_widths=[32] * 3)
 
 
 def _SmallConfig(channels=(8, 8, 8, 8), **overrides) -> TrainConfig:
-    """A TrainConfig with small networks, every frame per autoencoder epoch and one thread."""
+    """A TrainConfig with small networks, every frame per autoencoder epoch, one thread and
+    one PB-LSTM (unless ``overrides`` say otherwise)."""
     return TrainConfig(
-        autoencoder=AutoEncoderConfig(channels=list(channels)),
-        autoencoder_frames_per_epoch=0,
-        pblstm=SMALL,
-        num_threads=1,
-        **overrides,
+        **{
+            "autoencoder": AutoEncoderConfig(channels=list(channels)),
+            "autoencoder_frames_per_epoch": 0,
+            "pblstm": SMALL,
+            "num_threads": 1,
+            "ensemble": 1,
+            **overrides,
+        }
     )
 
 
@@ -117,6 +122,34 @@ def test_train_writes_the_run_folder(tiny_run):
     assert summary["pblstm"]["loss"][-1] < summary["pblstm"]["loss"][0]
     assert summary["pblstm"]["layers"] == ["Linear+Tanh"] * 4 + ["LSTM"] * 2 + ["Linear+Tanh"] * 3 + ["Linear"]
     assert set(summary["timings"]) >= {"load_s", "autoencoder_s", "encode_s", "pblstm_s", "total_s"}
+
+
+def test_an_ensemble_trains_its_members_in_processes_from_consecutive_seeds(tmp_path, tiny_run):
+    states, commands, _ = _StyleDemos(count_per_style=2, length=30)
+    sequences = MakeSequences(
+        states, commands, Normalizer.Fit(np.concatenate(states), 1e-2), Normalizer.Fit(np.concatenate(commands), 1e-2)
+    )
+    config = TrainConfig(pblstm=SMALL, epochs=5, batch=4, seq_length=10, seed=3, ensemble=3, num_threads=2)
+    members = TrainEnsemble(sequences, config, progress=False)
+    assert len(members) == 3 and all(h["epochs"] == 5 for _, h in members)
+    # Member k is the network a single training with seed 3 + k makes, bit for bit.
+    for k in (0, 2):
+        single, _ = TrainPBLSTM(
+            sequences, TrainConfig(**{**config.__dict__, "seed": 3 + k, "ensemble": 1}), progress=False
+        )
+        for a, b in zip(members[k][0].state_dict().values(), single.state_dict().values(), strict=True):
+            assert torch.equal(a, b)
+    assert not torch.equal(members[0][0].pb, members[1][0].pb)
+    # A member that fails in its process is reported with its output.
+    with pytest.raises(RuntimeError, match="(?s)member_0 failed.*ValueError"):
+        TrainEnsemble(sequences, TrainConfig(**{**config.__dict__, "batch": 0}), progress=False)
+    # Through Train: the run folder holds every member, the summary says how they trained.
+    config = _SmallConfig(autoencoder_epochs=1, epochs=3, batch=4, seq_length=10, ensemble=2, figures=False)
+    summary = Train(tiny_run[0], tmp_path, config, progress=False)
+    run = LoadRun(tmp_path)
+    assert len(run.extra_pblstms) == 1 and summary["pblstm"]["ensemble"] == 2
+    assert summary["pblstm"]["member_epochs"] == [3, 3] and len(summary["pblstm"]["member_teacher_forced_mse"]) == 2
+    assert not torch.equal(run.pblstm.pb, run.extra_pblstms[0].pb)
 
 
 def test_train_stops_at_its_time_budget(tmp_path, tiny_run):
