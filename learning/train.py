@@ -574,6 +574,7 @@ def _Train(data_dirs: list[Path], out_dir: Path, config: TrainConfig, progress: 
     timings["figures_s"] = time.monotonic() - t
     timings["total_s"] = time.monotonic() - start
 
+    member_mse = [TeacherForcedMse(m, sequences) for m, _ in members]
     pb = pblstm.pb.detach().numpy()
     # The run starts as the demonstrations start (corrective episodes start where a policy was).
     starts = [e for e in episodes if not e.corrective] or episodes
@@ -600,13 +601,13 @@ def _Train(data_dirs: list[Path], out_dir: Path, config: TrainConfig, progress: 
             "loss": lstm_history["loss"],
             "state_loss": lstm_history["state_loss"],
             "command_loss": lstm_history["command_loss"],
-            "teacher_forced_mse": TeacherForcedMse(pblstm, sequences),
+            "teacher_forced_mse": member_mse[0],
             "layers": LayerStructure(pblstm),
             # An ensemble's members (the figures and the fields above are member 0's).
             "ensemble": len(members),
             "member_epochs": [h["epochs"] for _, h in members],
             "member_seconds": [h["seconds"] for _, h in members],
-            "member_teacher_forced_mse": [TeacherForcedMse(m, sequences) for m, _ in members],
+            "member_teacher_forced_mse": member_mse,
         },
         "pb": {name: pb[k].tolist() for k, name in enumerate(names)},
         "styles": {name: e.metadata.style for name, e in zip(names, episodes, strict=True)},

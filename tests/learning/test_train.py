@@ -1,3 +1,4 @@
+import dataclasses
 import json
 import time
 
@@ -134,15 +135,13 @@ def test_an_ensemble_trains_its_members_in_processes_from_consecutive_seeds(tmp_
     assert len(members) == 3 and all(h["epochs"] == 5 for _, h in members)
     # Member k is the network a single training with seed 3 + k makes, bit for bit.
     for k in (0, 2):
-        single, _ = TrainPBLSTM(
-            sequences, TrainConfig(**{**config.__dict__, "seed": 3 + k, "ensemble": 1}), progress=False
-        )
+        single, _ = TrainPBLSTM(sequences, dataclasses.replace(config, seed=3 + k, ensemble=1), progress=False)
         for a, b in zip(members[k][0].state_dict().values(), single.state_dict().values(), strict=True):
             assert torch.equal(a, b)
     assert not torch.equal(members[0][0].pb, members[1][0].pb)
     # A member that fails in its process is reported with its output.
     with pytest.raises(RuntimeError, match="(?s)member_0 failed.*ValueError"):
-        TrainEnsemble(sequences, TrainConfig(**{**config.__dict__, "batch": 0}), progress=False)
+        TrainEnsemble(sequences, dataclasses.replace(config, batch=0), progress=False)
     # Through Train: the run folder holds every member, the summary says how they trained.
     config = _SmallConfig(autoencoder_epochs=1, epochs=3, batch=4, seq_length=10, ensemble=2, figures=False)
     summary = Train(tiny_run[0], tmp_path, config, progress=False)
