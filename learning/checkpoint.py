@@ -137,12 +137,9 @@ def LoadRun(run_dir: str | os.PathLike) -> Run:
             model = PBLSTM(PBLSTMConfig(**member["config"]))
             model.load_state_dict(member["state_dict"])
             CheckLayerStructure(model)
-            if (model.config.state_dim, model.config.command_dim, model.config.num_demos) != (
-                pblstm.config.state_dim,
-                pblstm.config.command_dim,
-                pblstm.config.num_demos,
-            ):
-                raise ValueError("an ensemble member's sizes differ from the first network's")
+            if model.config != pblstm.config:
+                # The policy steps the networks as one batched computation (StackedPBLSTMs).
+                raise ValueError(f"an ensemble member's architecture {model.config} differs from the first network's")
             extra.append(model.eval())
     except (TypeError, KeyError, RuntimeError, ValueError) as error:
         detail = str(error) if len(str(error)) < 400 else str(error)[:400] + " ..."

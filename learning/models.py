@@ -206,6 +206,112 @@ class PBLSTM(nn.Module):
         return s.view(-1), u.view(-1), hidden
 
 
+class StackedPBLSTMs:
+    r"""K PB-LSTMs of one architecture stepped together as one batched computation.
+
+    The run-time step of an ensemble (``Policy``): each layer's weights are stacked over
+    the networks, so a fully connected layer is one batched product
+    ``torch.baddbmm(b, x, W^T)`` over K instead of K separate layers, and the two LSTM
+    layers are the LSTM cell written out with batched products (PyTorch's gate order
+    i, f, g, o):
+
+    .. math::
+
+        (i, f, g, o) = x W_{ih}^T + b_{ih} + h W_{hh}^T + b_{hh}, \qquad
+        c' = \sigma(f) c + \sigma(i) \tanh(g), \qquad h' = \sigma(o) \tanh(c')
+
+    Network k's result equals ``models[k].Step`` (float32 rounding aside). The weights
+    are copied at construction (a frozen, loaded run); later changes to the models are
+    not seen.
+
+    Args:
+        models: the PB-LSTMs, all with the same PBLSTMConfig apart from ``num_demos``.
+    """
+
+    def __init__(self, models: list[PBLSTM]):
+        if not models:
+            raise ValueError("StackedPBLSTMs needs at least one network")
+        first = models[0].config
+        for model in models[1:]:
+            c = model.config
+            if (c.state_dim, c.command_dim, c.pb_dim, list(c.input_widths), c.lstm_hidden, list(c.output_widths)) != (
+                first.state_dim,
+                first.command_dim,
+                first.pb_dim,
+                list(first.input_widths),
+                first.lstm_hidden,
+                list(first.output_widths),
+            ):
+                raise ValueError(f"the networks' architectures differ: {c} against {first}")
+        self.size = len(models)
+        self.state_dim = first.state_dim
+        self.hidden_size = first.lstm_hidden
+        with torch.no_grad():
+            self._input = [self._Linear(models, i) for i in range(0, 2 * len(first.input_widths), 2)]
+            self._output = [self._Linear(models, i, "output_layers") for i in range(0, 2 * len(first.output_widths) + 1, 2)]
+            self._lstm = []
+            for layer in range(models[0].lstm.num_layers):
+                weights = [dict(m.lstm.named_parameters()) for m in models]
+                self._lstm.append(
+                    (
+                        torch.stack([w[f"weight_ih_l{layer}"].T for w in weights]).contiguous(),
+                        torch.stack([w[f"weight_hh_l{layer}"].T for w in weights]).contiguous(),
+                        torch.stack([(w[f"bias_ih_l{layer}"] + w[f"bias_hh_l{layer}"]).view(1, -1) for w in weights]),
+                    )
+                )
+
+    @staticmethod
+    def _Linear(models: list[PBLSTM], index: int, block: str = "input_layers") -> tuple[torch.Tensor, torch.Tensor]:
+        linears = [getattr(m, block)[index] for m in models]
+        weight = torch.stack([linear.weight.T for linear in linears]).contiguous()  # (K, in, out)
+        bias = torch.stack([linear.bias.view(1, -1) for linear in linears])  # (K, 1, out)
+        return weight.detach().clone(), bias.detach().clone()
+
+    def Step(
+        self,
+        state: torch.Tensor,
+        command: torch.Tensor,
+        pbs: torch.Tensor,
+        hidden: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+        """One time step of every network, under ``torch.no_grad``.
+
+        Args:
+            state: s_t (state_dim,), the same for every network.
+            command: u_t (command_dim,), the same for every network.
+            pbs: (K, pb_dim), network k's parametric bias in row k.
+            hidden: (h, c), each (lstm layers, K, lstm_hidden): network k's nn.LSTM state
+                is ``(h[:, k:k+1], c[:, k:k+1])``; None: zeros.
+
+        Returns:
+            (s_{t+1} (K, state_dim), u_{t+1} (K, command_dim), (h, c)).
+        """
+        k = self.size
+        with torch.no_grad():
+            x = torch.cat([state.view(1, -1).expand(k, -1), command.view(1, -1).expand(k, -1), pbs], dim=-1)
+            x = x.unsqueeze(1)  # (K, 1, input)
+            for weight, bias in self._input:
+                x = torch.tanh(torch.baddbmm(bias, x, weight))
+            if hidden is None:
+                zeros = torch.zeros(len(self._lstm), k, self.hidden_size)
+                hidden = (zeros, zeros)
+            h_out, c_out = [], []
+            for layer, (weight_ih, weight_hh, bias) in enumerate(self._lstm):
+                h = hidden[0][layer].unsqueeze(1)
+                gates = torch.baddbmm(torch.baddbmm(bias, x, weight_ih), h, weight_hh)
+                i, f, g, o = gates.chunk(4, dim=-1)
+                c = torch.sigmoid(f) * hidden[1][layer].unsqueeze(1) + torch.sigmoid(i) * torch.tanh(g)
+                x = torch.sigmoid(o) * torch.tanh(c)
+                h_out.append(x.squeeze(1))
+                c_out.append(c.squeeze(1))
+            for index, (weight, bias) in enumerate(self._output):
+                x = torch.baddbmm(bias, x, weight)
+                if index + 1 < len(self._output):
+                    x = torch.tanh(x)
+            x = x.squeeze(1)
+        return x[:, : self.state_dim], x[:, self.state_dim :], (torch.stack(h_out), torch.stack(c_out))
+
+
 def LayerStructure(model: PBLSTM) -> list[str]:
     """The layers of ``model`` in order, one entry per paper layer: ``Linear+Tanh``,
     ``Linear`` (no activation), ``LSTM`` (one entry per stacked LSTM layer)."""

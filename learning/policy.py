@@ -26,7 +26,7 @@ import torch
 from wbil.learning.checkpoint import LoadRun, Run
 from wbil.learning.config import PolicyConfig
 from wbil.learning.episodes import IMAGE_HEIGHT, IMAGE_WIDTH, SENSOR_NAMES
-from wbil.learning.models import PBLSTM, ImagesToTensor, WrenchFeatures
+from wbil.learning.models import PBLSTM, ImagesToTensor, StackedPBLSTMs, WrenchFeatures
 from wbil.models.jaxon import JOINT_NAMES
 
 PB_MODES = ("fixed", "online")
@@ -34,7 +34,8 @@ PB_MODES = ("fixed", "online")
 
 class _Member:
     """One PB-LSTM of a run and its run-time state: the parametric bias in use, its
-    bounds, the LSTM state, and the online window of past (LSTM state, s, u)."""
+    bounds, and the online window of past (LSTM state, s, u). The LSTM states of all
+    members are kept together by the Policy (one batched step)."""
 
     def __init__(self, model: PBLSTM, initial_pb: torch.Tensor | None, config: PolicyConfig):
         for parameter in model.parameters():
@@ -49,7 +50,6 @@ class _Member:
 
     def Reset(self) -> None:
         self.pb = self.initial_pb.clone()
-        self.hidden = None
         self.window = collections.deque(maxlen=self.window_length)
 
 
@@ -59,7 +59,9 @@ class Policy:
     A run may hold an ensemble of PB-LSTMs trained on the same autoencoder and data
     with different seeds (``TrainConfig.ensemble``). Each keeps its own LSTM state and
     parametric bias; the policy's prediction is the mean of theirs (normalized units),
-    and that mean is every member's u_t at the next step.
+    and that mean is every member's u_t at the next step. The networks are stepped as
+    one batched computation (``StackedPBLSTMs``), so an ensemble costs little more per
+    step than one network.
 
     Online parametric bias (``config.pb_mode == "online"``, after Tani's RNNPB
     recognition), per member: the policy keeps the last W = ``config.window`` steps'
@@ -107,6 +109,7 @@ class Policy:
                     f"{len(models)} networks, each with its own (use the default, each network's mean PB)"
                 )
         self._members = [_Member(model, initial, self.config) for model in models]
+        self._stack = StackedPBLSTMs(models)
         self._state_mean = torch.as_tensor(run.state_normalizer.mean)
         self._state_std = torch.as_tensor(run.state_normalizer.std)
         self._command_mean = torch.as_tensor(run.command_normalizer.mean)
@@ -157,6 +160,7 @@ class Policy:
         it the first step uses q_measured."""
         for member in self._members:
             member.Reset()
+        self._hidden = None  # (h, c), each (LSTM layers, networks, hidden); None: zeros
         self._previous_command = None if command is None else torch.as_tensor(np.asarray(command, dtype=np.float32))
         self._predicted_state = None
         self._prediction_error = float("nan")
@@ -196,25 +200,26 @@ class Policy:
         if self._predicted_state is not None:
             self._prediction_error = float(torch.sqrt(torch.mean((state - self._predicted_state) ** 2)))
         online = self.config.pb_mode == "online"
-        before = [(m.pb, m.hidden) for m in self._members]
-        outputs = []
-        for member in self._members:
-            if online and member.window and self._steps % max(1, self.config.update_every) == 0:
-                self._UpdateMemberPB(member, state)
-            with torch.no_grad():
-                outputs.append(member.model.Step(state, command, member.pb, member.hidden))
+        before = ([m.pb for m in self._members], self._hidden)
+        if online and self._steps % max(1, self.config.update_every) == 0:
+            for index, member in enumerate(self._members):
+                if member.window:
+                    self._UpdateMemberPB(index, state)
         with torch.no_grad():
-            predicted_state = torch.stack([o[0] for o in outputs]).mean(dim=0)
-            predicted_command = torch.stack([o[1] for o in outputs]).mean(dim=0)
-            q_next = predicted_command * self._command_std + self._command_mean
+            states, commands, hidden = self._stack.Step(
+                state, command, torch.stack([m.pb for m in self._members]), self._hidden
+            )
+            predicted_state = states.mean(dim=0)
+            q_next = commands.mean(dim=0) * self._command_std + self._command_mean
         if not bool(torch.all(torch.isfinite(q_next))):
-            for member, (pb, hidden) in zip(self._members, before, strict=True):
-                member.pb, member.hidden = pb, hidden
+            for member, pb in zip(self._members, before[0], strict=True):
+                member.pb = pb
+            self._hidden = before[1]
             return q_next.double().numpy()
-        for member, output in zip(self._members, outputs, strict=True):
-            if online:
-                member.window.append((member.hidden, state, command))
-            member.hidden = output[2]
+        if online:
+            for index, member in enumerate(self._members):
+                member.window.append((self._MemberHidden(index), state, command))
+        self._hidden = hidden
         self._previous_command = q_next
         self._predicted_state = predicted_state
         self._steps += 1
@@ -224,10 +229,17 @@ class Policy:
         """The online PB update (see the class docstring) of every network with the newest
         observed s ``current_state`` (normalized); returns the mean window error E after
         the update (nan before any past step is known)."""
-        errors = [self._UpdateMemberPB(m, current_state) for m in self._members if m.window]
+        errors = [self._UpdateMemberPB(k, current_state) for k, m in enumerate(self._members) if m.window]
         return float(np.mean(errors)) if errors else float("nan")
 
-    def _UpdateMemberPB(self, member: _Member, current_state: torch.Tensor) -> float:
+    def _MemberHidden(self, index: int) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """Network ``index``'s LSTM state in nn.LSTM's layout, each (layers, 1, hidden)."""
+        if self._hidden is None:
+            return None
+        return tuple(part[:, index : index + 1].clone() for part in self._hidden)
+
+    def _UpdateMemberPB(self, index: int, current_state: torch.Tensor) -> float:
+        member = self._members[index]
         hidden0 = member.window[0][0]
         states = torch.stack([entry[1] for entry in member.window]).unsqueeze(0)
         commands = torch.stack([entry[2] for entry in member.window]).unsqueeze(0)
@@ -249,7 +261,12 @@ class Policy:
             error = float(torch.mean((predicted - targets) ** 2))
         if np.isfinite(error) and bool(torch.all(torch.isfinite(pb))):
             member.pb = pb
-            member.hidden = hidden
+            if self._hidden is None:
+                zeros = torch.zeros(hidden[0].shape[0], len(self._members), hidden[0].shape[2])
+                self._hidden = (zeros, zeros.clone())
+            self._hidden = tuple(part.clone() for part in self._hidden)
+            for part, new in zip(self._hidden, hidden, strict=True):
+                part[:, index : index + 1] = new
         return error
 
 

@@ -12,6 +12,7 @@ from wbil.learning.models import (
     LayerStructure,
     Normalizer,
     SpatialSoftArgmax,
+    StackedPBLSTMs,
     WrenchFeatures,
 )
 
@@ -192,3 +193,46 @@ def test_checkpoint_round_trip_is_exact(tmp_path, encoder):
     np.testing.assert_array_equal(loaded.state_normalizer.std, state.std)
     assert loaded.demos == ["a", "b", "c"] and loaded.styles[0] == {"speed": 1}
     assert loaded.pblstm.config == pblstm.config
+
+
+def _RandomizedPBLSTM(config: PBLSTMConfig, seed: int) -> PBLSTM:
+    """A PB-LSTM with weights of a trained network's size (default init is too small
+    for the LSTM state to matter much) and distinct PB rows."""
+    torch.manual_seed(seed)
+    model = PBLSTM(config)
+    with torch.no_grad():
+        for parameter in model.parameters():
+            parameter.normal_(0.0, 0.3)
+    return model.eval()
+
+
+def test_the_stacked_step_equals_each_network_stepped_alone():
+    config = PBLSTMConfig(input_widths=[24] * 4, lstm_hidden=16, output_widths=[20] * 3, num_demos=3)
+    models = [_RandomizedPBLSTM(config, seed) for seed in range(3)]
+    stack = StackedPBLSTMs(models)
+    rng = torch.Generator().manual_seed(1)
+    pbs = torch.randn(3, config.pb_dim, generator=rng)
+    hiddens, stacked_hidden = [None] * 3, None
+    for _ in range(5):  # the LSTM state carries over, so later steps check h and c too
+        state = torch.randn(config.state_dim, generator=rng)
+        command = torch.randn(config.command_dim, generator=rng)
+        states, commands, stacked_hidden = stack.Step(state, command, pbs, stacked_hidden)
+        with torch.no_grad():
+            alone = [m.Step(state, command, pbs[k], hiddens[k]) for k, m in enumerate(models)]
+        hiddens = [o[2] for o in alone]
+        for k, (s, u, (h, c)) in enumerate(alone):
+            torch.testing.assert_close(states[k], s, rtol=1e-5, atol=1e-5)
+            torch.testing.assert_close(commands[k], u, rtol=1e-5, atol=1e-5)
+            torch.testing.assert_close(stacked_hidden[0][:, k : k + 1], h, rtol=1e-5, atol=1e-5)
+            torch.testing.assert_close(stacked_hidden[1][:, k : k + 1], c, rtol=1e-5, atol=1e-5)
+        assert not torch.allclose(commands[0], commands[1])  # the networks differ
+    assert float(stacked_hidden[1].abs().max()) > 0.1  # the cell state is not negligible
+
+
+def test_stacking_networks_of_different_architectures_is_refused():
+    small = PBLSTM(PBLSTMConfig(input_widths=[8] * 4, lstm_hidden=8, output_widths=[8] * 3))
+    wider = PBLSTM(PBLSTMConfig(input_widths=[8] * 4, lstm_hidden=16, output_widths=[8] * 3))
+    with pytest.raises(ValueError, match="architectures differ"):
+        StackedPBLSTMs([small, wider])
+    with pytest.raises(ValueError, match="at least one"):
+        StackedPBLSTMs([])
