@@ -3,7 +3,8 @@
 ``AutoEncoder`` compresses the 128x96 head camera image to 12 numbers (paper,
 "Teaching and Learning"); ``PBLSTM`` is the recurrent predictor of eq. (1),
 (s_{t+1}, u_{t+1}) = h(s_t, u_t, p), with a learned parametric bias per
-demonstration. ``Normalizer`` holds the per-dimension statistics that map s and u
+demonstration; ``StackedPBLSTMs`` steps several of them (an ensemble) as one batched
+computation at run time. ``Normalizer`` holds the per-dimension statistics that map s and u
 to the normalized units the network works in.
 """
 
