@@ -221,7 +221,8 @@ class StackedPBLSTMs:
         (i, f, g, o) = x W_{ih}^T + b_{ih} + h W_{hh}^T + b_{hh}, \qquad
         c' = \sigma(f) c + \sigma(i) \tanh(g), \qquad h' = \sigma(o) \tanh(c')
 
-    Network k's result equals ``models[k].Step`` (float32 rounding aside). The weights
+    Network k's result equals ``models[k]`` (``Step`` or a sequence; float32 rounding
+    aside). The weights
     are copied at construction (a frozen, loaded run); later changes to the models are
     not seen.
 
@@ -268,6 +269,58 @@ class StackedPBLSTMs:
         bias = torch.stack([linear.bias.view(1, -1) for linear in linears])  # (K, 1, out)
         return weight.detach().clone(), bias.detach().clone()
 
+    def Forward(
+        self,
+        states: torch.Tensor,
+        commands: torch.Tensor,
+        pbs: torch.Tensor,
+        hidden: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+        """Every network over one input sequence, the same for all of them.
+
+        Autograd follows ``pbs`` (the weights are constants): the online PB update takes
+        its gradient steps through this.
+
+        Args:
+            states: s_t (T, state_dim).
+            commands: u_t (T, command_dim).
+            pbs: (K, pb_dim), network k's parametric bias in row k.
+            hidden: (h, c), each (lstm layers, K, lstm_hidden): network k's nn.LSTM state
+                is ``(h[:, k:k+1], c[:, k:k+1])``; None: zeros.
+
+        Returns:
+            (s_{t+1} (K, T, state_dim), u_{t+1} (K, T, command_dim), (h, c) after the
+            last step).
+        """
+        k, steps = self.size, states.shape[0]
+        inputs = torch.cat([states, commands], dim=-1).unsqueeze(0).expand(k, -1, -1)
+        x = torch.cat([inputs, pbs.unsqueeze(1).expand(-1, steps, -1)], dim=-1)  # (K, T, input)
+        for weight, bias in self._input:
+            x = torch.tanh(torch.baddbmm(bias, x, weight))
+        if hidden is None:
+            zeros = torch.zeros(len(self._lstm), k, self.hidden_size)
+            hidden = (zeros, zeros)
+        h_out, c_out = [], []
+        for layer, (weight_ih, weight_hh, bias) in enumerate(self._lstm):
+            # The input part of the gates for all steps at once; the recurrence step by step.
+            gates_in = torch.baddbmm(bias, x, weight_ih)  # (K, T, 4 hidden)
+            h, c = hidden[0][layer].unsqueeze(1), hidden[1][layer].unsqueeze(1)  # (K, 1, hidden)
+            outputs = []
+            for t in range(steps):
+                gates = torch.baddbmm(gates_in[:, t : t + 1], h, weight_hh)
+                i, f, g, o = gates.chunk(4, dim=-1)
+                c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
+                h = torch.sigmoid(o) * torch.tanh(c)
+                outputs.append(h)
+            x = torch.cat(outputs, dim=1)
+            h_out.append(h.squeeze(1))
+            c_out.append(c.squeeze(1))
+        for index, (weight, bias) in enumerate(self._output):
+            x = torch.baddbmm(bias, x, weight)
+            if index + 1 < len(self._output):
+                x = torch.tanh(x)
+        return x[..., : self.state_dim], x[..., self.state_dim :], (torch.stack(h_out), torch.stack(c_out))
+
     def Step(
         self,
         state: torch.Tensor,
@@ -275,42 +328,12 @@ class StackedPBLSTMs:
         pbs: torch.Tensor,
         hidden: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
-        """One time step of every network, under ``torch.no_grad``.
-
-        Args:
-            state: s_t (state_dim,), the same for every network.
-            command: u_t (command_dim,), the same for every network.
-            pbs: (K, pb_dim), network k's parametric bias in row k.
-            hidden: (h, c), each (lstm layers, K, lstm_hidden): network k's nn.LSTM state
-                is ``(h[:, k:k+1], c[:, k:k+1])``; None: zeros.
-
-        Returns:
-            (s_{t+1} (K, state_dim), u_{t+1} (K, command_dim), (h, c)).
-        """
-        k = self.size
+        """One time step of every network (under ``torch.no_grad``): s_t (state_dim,) and
+        u_t (command_dim,), the same for every network, and ``pbs`` and ``hidden`` as in
+        ``Forward`` -> (s_{t+1} (K, state_dim), u_{t+1} (K, command_dim), (h, c))."""
         with torch.no_grad():
-            x = torch.cat([state.view(1, -1).expand(k, -1), command.view(1, -1).expand(k, -1), pbs], dim=-1)
-            x = x.unsqueeze(1)  # (K, 1, input)
-            for weight, bias in self._input:
-                x = torch.tanh(torch.baddbmm(bias, x, weight))
-            if hidden is None:
-                zeros = torch.zeros(len(self._lstm), k, self.hidden_size)
-                hidden = (zeros, zeros)
-            h_out, c_out = [], []
-            for layer, (weight_ih, weight_hh, bias) in enumerate(self._lstm):
-                h = hidden[0][layer].unsqueeze(1)
-                gates = torch.baddbmm(torch.baddbmm(bias, x, weight_ih), h, weight_hh)
-                i, f, g, o = gates.chunk(4, dim=-1)
-                c = torch.sigmoid(f) * hidden[1][layer].unsqueeze(1) + torch.sigmoid(i) * torch.tanh(g)
-                x = torch.sigmoid(o) * torch.tanh(c)
-                h_out.append(x.squeeze(1))
-                c_out.append(c.squeeze(1))
-            for index, (weight, bias) in enumerate(self._output):
-                x = torch.baddbmm(bias, x, weight)
-                if index + 1 < len(self._output):
-                    x = torch.tanh(x)
-            x = x.squeeze(1)
-        return x[:, : self.state_dim], x[:, self.state_dim :], (torch.stack(h_out), torch.stack(c_out))
+            s, u, hidden = self.Forward(state.view(1, -1), command.view(1, -1), pbs, hidden)
+        return s[:, 0], u[:, 0], hidden
 
 
 def LayerStructure(model: PBLSTM) -> list[str]:

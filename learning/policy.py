@@ -33,9 +33,9 @@ PB_MODES = ("fixed", "online")
 
 
 class _Member:
-    """One PB-LSTM of a run and its run-time state: the parametric bias in use, its
-    bounds, and the online window of past (LSTM state, s, u). The LSTM states of all
-    members are kept together by the Policy (one batched step)."""
+    """One PB-LSTM of a run: the parametric bias in use and its bounds. The LSTM states
+    of all members, and the online window, are kept together by the Policy (one
+    batched step)."""
 
     def __init__(self, model: PBLSTM, initial_pb: torch.Tensor | None, config: PolicyConfig):
         for parameter in model.parameters():
@@ -45,12 +45,10 @@ class _Member:
         self.pb_lower = training_pb.min(dim=0).values - config.pb_margin
         self.pb_upper = training_pb.max(dim=0).values + config.pb_margin
         self.initial_pb = training_pb.mean(dim=0) if initial_pb is None else initial_pb
-        self.window_length = max(1, config.window)
         self.Reset()
 
     def Reset(self) -> None:
         self.pb = self.initial_pb.clone()
-        self.window = collections.deque(maxlen=self.window_length)
 
 
 class Policy:
@@ -81,7 +79,9 @@ class Policy:
     ``config.max_step``, and \Pi clamps p to the training PBs' bounding box widened
     by ``config.pb_margin``. Only s enters E: u is the policy's own output and says
     nothing about the demonstrator. The LSTM state at t is then recomputed over the
-    window with the new p.
+    window with the new p. Each network's E depends on its own p only, so the
+    networks take these steps together, through one batched forward pass over the
+    window (``StackedPBLSTMs.Forward``) and the gradient of the sum of their E.
 
     Args:
         run: the models and statistics of a run folder (LoadRun).
@@ -161,6 +161,8 @@ class Policy:
         for member in self._members:
             member.Reset()
         self._hidden = None  # (h, c), each (LSTM layers, networks, hidden); None: zeros
+        # The online window: (LSTM state before the step, s, u) of the last W steps.
+        self._window = collections.deque(maxlen=max(1, self.config.window))
         self._previous_command = None if command is None else torch.as_tensor(np.asarray(command, dtype=np.float32))
         self._predicted_state = None
         self._prediction_error = float("nan")
@@ -201,14 +203,10 @@ class Policy:
             self._prediction_error = float(torch.sqrt(torch.mean((state - self._predicted_state) ** 2)))
         online = self.config.pb_mode == "online"
         before = ([m.pb for m in self._members], self._hidden)
-        if online and self._steps % max(1, self.config.update_every) == 0:
-            for index, member in enumerate(self._members):
-                if member.window:
-                    self._UpdateMemberPB(index, state)
+        if online and self._window and self._steps % max(1, self.config.update_every) == 0:
+            self.UpdatePB(state)
         with torch.no_grad():
-            states, commands, hidden = self._stack.Step(
-                state, command, torch.stack([m.pb for m in self._members]), self._hidden
-            )
+            states, commands, hidden = self._stack.Step(state, command, self._Pbs(), self._hidden)
             predicted_state = states.mean(dim=0)
             q_next = commands.mean(dim=0) * self._command_std + self._command_mean
         if not bool(torch.all(torch.isfinite(q_next))):
@@ -217,8 +215,7 @@ class Policy:
             self._hidden = before[1]
             return q_next.double().numpy()
         if online:
-            for index, member in enumerate(self._members):
-                member.window.append((self._MemberHidden(index), state, command))
+            self._window.append((self._hidden, state, command))
         self._hidden = hidden
         self._previous_command = q_next
         self._predicted_state = predicted_state
@@ -227,47 +224,43 @@ class Policy:
 
     def UpdatePB(self, current_state: torch.Tensor) -> float:
         """The online PB update (see the class docstring) of every network with the newest
-        observed s ``current_state`` (normalized); returns the mean window error E after
-        the update (nan before any past step is known)."""
-        errors = [self._UpdateMemberPB(k, current_state) for k, m in enumerate(self._members) if m.window]
-        return float(np.mean(errors)) if errors else float("nan")
-
-    def _MemberHidden(self, index: int) -> tuple[torch.Tensor, torch.Tensor] | None:
-        """Network ``index``'s LSTM state in nn.LSTM's layout, each (layers, 1, hidden)."""
-        if self._hidden is None:
-            return None
-        return tuple(part[:, index : index + 1].clone() for part in self._hidden)
-
-    def _UpdateMemberPB(self, index: int, current_state: torch.Tensor) -> float:
-        member = self._members[index]
-        hidden0 = member.window[0][0]
-        states = torch.stack([entry[1] for entry in member.window]).unsqueeze(0)
-        commands = torch.stack([entry[2] for entry in member.window]).unsqueeze(0)
-        targets = torch.cat([states[:, 1:], current_state.view(1, 1, -1)], dim=1)
-        pb = member.pb.clone()
+        observed s ``current_state`` (normalized); returns the mean over the networks of
+        the window error E after the update (nan before any past step is known). A
+        network whose new p or E is not finite keeps its p and LSTM state."""
+        if not self._window:
+            return float("nan")
+        hidden0 = self._window[0][0]
+        states = torch.stack([entry[1] for entry in self._window])
+        commands = torch.stack([entry[2] for entry in self._window])
+        targets = torch.cat([states[1:], current_state.view(1, -1)])
+        lower = torch.stack([m.pb_lower for m in self._members])
+        upper = torch.stack([m.pb_upper for m in self._members])
+        pb = self._Pbs()
         for _ in range(self.config.iterations):
             pb.requires_grad_(True)
-            predicted, _, _ = member.model(states, commands, pb.view(1, -1), hidden0)
-            error = torch.mean((predicted - targets) ** 2)
-            (gradient,) = torch.autograd.grad(error, pb)
+            predicted, _, _ = self._stack.Forward(states, commands, pb, hidden0)
+            errors = torch.mean((predicted - targets) ** 2, dim=(1, 2))
+            (gradient,) = torch.autograd.grad(errors.sum(), pb)
             with torch.no_grad():
                 change = -self.config.step_size * gradient
-                norm = float(torch.linalg.norm(change))
-                if norm > self.config.max_step:
-                    change *= self.config.max_step / norm
-                pb = torch.maximum(torch.minimum(pb + change, member.pb_upper), member.pb_lower).detach()
+                norms = torch.linalg.norm(change, dim=1, keepdim=True)
+                change = torch.where(norms > self.config.max_step, change * (self.config.max_step / norms), change)
+                pb = torch.maximum(torch.minimum(pb + change, upper), lower).detach()
         with torch.no_grad():
-            predicted, _, hidden = member.model(states, commands, pb.view(1, -1), hidden0)
-            error = float(torch.mean((predicted - targets) ** 2))
-        if np.isfinite(error) and bool(torch.all(torch.isfinite(pb))):
-            member.pb = pb
-            if self._hidden is None:
-                zeros = torch.zeros(hidden[0].shape[0], len(self._members), hidden[0].shape[2])
-                self._hidden = (zeros, zeros.clone())
-            self._hidden = tuple(part.clone() for part in self._hidden)
-            for part, new in zip(self._hidden, hidden, strict=True):
-                part[:, index : index + 1] = new
-        return error
+            predicted, _, hidden = self._stack.Forward(states, commands, pb, hidden0)
+            errors = torch.mean((predicted - targets) ** 2, dim=(1, 2))
+        accepted = torch.isfinite(errors) & torch.all(torch.isfinite(pb), dim=1)
+        for member, row, ok in zip(self._members, pb, accepted.tolist(), strict=True):
+            if ok:
+                member.pb = row.clone()
+        old = self._hidden if self._hidden is not None else tuple(torch.zeros_like(part) for part in hidden)
+        keep = accepted.view(1, -1, 1)
+        self._hidden = tuple(torch.where(keep, new, previous) for new, previous in zip(hidden, old, strict=True))
+        return float(errors.mean())
+
+    def _Pbs(self) -> torch.Tensor:
+        """The networks' parametric biases in use, (networks, pb_dim)."""
+        return torch.stack([m.pb for m in self._members])
 
 
 def LoadPolicy(run_dir: str | os.PathLike, config: PolicyConfig | None = None) -> Policy:

@@ -236,3 +236,27 @@ def test_stacking_networks_of_different_architectures_is_refused():
         StackedPBLSTMs([small, wider])
     with pytest.raises(ValueError, match="at least one"):
         StackedPBLSTMs([])
+
+
+def test_the_stacked_sequence_and_its_pb_gradient_equal_each_network_alone():
+    config = PBLSTMConfig(input_widths=[24] * 4, lstm_hidden=16, output_widths=[20] * 3, num_demos=3)
+    models = [_RandomizedPBLSTM(config, seed) for seed in range(3)]
+    stack = StackedPBLSTMs(models)
+    rng = torch.Generator().manual_seed(2)
+    states = torch.randn(6, config.state_dim, generator=rng)
+    commands = torch.randn(6, config.command_dim, generator=rng)
+    hidden = (torch.randn(2, 3, 16, generator=rng), torch.randn(2, 3, 16, generator=rng))
+    pbs = torch.randn(3, config.pb_dim, generator=rng).requires_grad_(True)
+    s, u, (h, c) = stack.Forward(states, commands, pbs, hidden)
+    (gradient,) = torch.autograd.grad((s**2).mean(dim=(1, 2)).sum(), pbs)
+    for k, model in enumerate(models):
+        pb = pbs[k].detach().clone().requires_grad_(True)
+        hk = (hidden[0][:, k : k + 1], hidden[1][:, k : k + 1])
+        s_k, u_k, (h_k, c_k) = model(states.unsqueeze(0), commands.unsqueeze(0), pb.view(1, -1), hk)
+        (gradient_k,) = torch.autograd.grad((s_k**2).mean(), pb)
+        torch.testing.assert_close(s[k], s_k[0], rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(u[k], u_k[0], rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(h[:, k : k + 1], h_k, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(c[:, k : k + 1], c_k, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(gradient[k], gradient_k, rtol=1e-4, atol=1e-6)
+        assert float(gradient_k.abs().max()) > 1e-4

@@ -224,3 +224,52 @@ def test_a_damaged_ensemble_member_is_refused(tmp_path, ensemble_dir):
     torch.save(data, folder / PBLSTM_FILE)
     with pytest.raises(CheckpointError, match="do not fit"):
         LoadPolicy(folder)
+
+
+def _ReferenceOnlineUpdate(model, hidden0, states, commands, targets, pb, config, lower, upper):
+    """The online rule of Policy's docstring for one network, with its own nn.LSTM."""
+    for _ in range(config.iterations):
+        pb.requires_grad_(True)
+        predicted, _, _ = model(states, commands, pb.view(1, -1), hidden0)
+        (gradient,) = torch.autograd.grad(torch.mean((predicted - targets) ** 2), pb)
+        with torch.no_grad():
+            change = -config.step_size * gradient
+            norm = float(torch.linalg.norm(change))
+            if norm > config.max_step:
+                change *= config.max_step / norm
+            pb = torch.maximum(torch.minimum(pb + change, upper), lower).detach()
+    with torch.no_grad():
+        _, _, hidden = model(states, commands, pb.view(1, -1), hidden0)
+    return pb, hidden
+
+
+@pytest.mark.parametrize("step_size", [200.0, 1e5])  # below and at the per-step limit max_step
+def test_the_batched_online_update_is_each_networks_own_rule(ensemble_dir, episode, step_size):
+    config = PolicyConfig(pb_mode="online", window=4, step_size=step_size, iterations=3, update_every=1000)
+    policy = LoadPolicy(ensemble_dir, config)  # update_every 1000: no update in the first steps
+    for t in range(5):
+        policy.Step(episode.image[t], episode.wrench[t], episode.q_measured[t])
+    window = list(policy._window)
+    assert len(window) == 4 and window[0][0] is not None
+    with torch.no_grad():
+        current = policy._StateVector(episode.image[5], episode.wrench[5])
+    states = torch.stack([e[1] for e in window]).unsqueeze(0)
+    commands = torch.stack([e[2] for e in window]).unsqueeze(0)
+    targets = torch.cat([states[:, 1:], current.view(1, 1, -1)], dim=1)
+    models = [policy.run.pblstm, *policy.run.extra_pblstms]
+    expected = []
+    for k, model in enumerate(models):
+        hidden0 = tuple(part[:, k : k + 1] for part in window[0][0])
+        member = policy._members[k]
+        expected.append(
+            _ReferenceOnlineUpdate(
+                model, hidden0, states, commands, targets, member.pb.clone(), config, member.pb_lower, member.pb_upper
+            )
+        )
+    start = policy.pbs
+    policy.UpdatePB(current)
+    assert np.all(np.abs(policy.pbs - start).max(axis=1) > 1e-4), "every network's PB moved"
+    for k, (pb, (h, c)) in enumerate(expected):
+        np.testing.assert_allclose(policy.pbs[k], pb.numpy(), rtol=1e-4, atol=1e-5)
+        torch.testing.assert_close(policy._hidden[0][:, k : k + 1], h, rtol=1e-4, atol=1e-5)
+        torch.testing.assert_close(policy._hidden[1][:, k : k + 1], c, rtol=1e-4, atol=1e-5)
