@@ -250,7 +250,9 @@ class StackedPBLSTMs:
         self.hidden_size = first.lstm_hidden
         with torch.no_grad():
             self._input = [self._Linear(models, i) for i in range(0, 2 * len(first.input_widths), 2)]
-            self._output = [self._Linear(models, i, "output_layers") for i in range(0, 2 * len(first.output_widths) + 1, 2)]
+            self._output = [
+                self._Linear(models, i, "output_layers") for i in range(0, 2 * len(first.output_widths) + 1, 2)
+            ]
             self._lstm = []
             for layer in range(models[0].lstm.num_layers):
                 weights = [dict(m.lstm.named_parameters()) for m in models]
