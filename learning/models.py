@@ -10,7 +10,7 @@ to the normalized units the network works in.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -235,16 +235,8 @@ class StackedPBLSTMs:
             raise ValueError("StackedPBLSTMs needs at least one network")
         first = models[0].config
         for model in models[1:]:
-            c = model.config
-            if (c.state_dim, c.command_dim, c.pb_dim, list(c.input_widths), c.lstm_hidden, list(c.output_widths)) != (
-                first.state_dim,
-                first.command_dim,
-                first.pb_dim,
-                list(first.input_widths),
-                first.lstm_hidden,
-                list(first.output_widths),
-            ):
-                raise ValueError(f"the networks' architectures differ: {c} against {first}")
+            if replace(model.config, num_demos=first.num_demos) != first:
+                raise ValueError(f"the networks' architectures differ: {model.config} against {first}")
         self.size = len(models)
         self.state_dim = first.state_dim
         self.hidden_size = first.lstm_hidden

@@ -26,29 +26,10 @@ import torch
 from wbil.learning.checkpoint import LoadRun, Run
 from wbil.learning.config import PolicyConfig
 from wbil.learning.episodes import IMAGE_HEIGHT, IMAGE_WIDTH, SENSOR_NAMES
-from wbil.learning.models import PBLSTM, ImagesToTensor, StackedPBLSTMs, WrenchFeatures
+from wbil.learning.models import ImagesToTensor, StackedPBLSTMs, WrenchFeatures
 from wbil.models.jaxon import JOINT_NAMES
 
 PB_MODES = ("fixed", "online")
-
-
-class _Member:
-    """One PB-LSTM of a run: the parametric bias in use and its bounds. The LSTM states
-    of all members, and the online window, are kept together by the Policy (one
-    batched step)."""
-
-    def __init__(self, model: PBLSTM, initial_pb: torch.Tensor | None, config: PolicyConfig):
-        for parameter in model.parameters():
-            parameter.requires_grad_(False)
-        self.model = model
-        training_pb = model.pb.detach().clone()
-        self.pb_lower = training_pb.min(dim=0).values - config.pb_margin
-        self.pb_upper = training_pb.max(dim=0).values + config.pb_margin
-        self.initial_pb = training_pb.mean(dim=0) if initial_pb is None else initial_pb
-        self.Reset()
-
-    def Reset(self) -> None:
-        self.pb = self.initial_pb.clone()
 
 
 class Policy:
@@ -108,7 +89,14 @@ class Policy:
                     f"pb {self.config.pb} is a point in one network's PB space; this run is an ensemble of "
                     f"{len(models)} networks, each with its own (use the default, each network's mean PB)"
                 )
-        self._members = [_Member(model, initial, self.config) for model in models]
+        # Per network (one row each): the training PBs' bounding box widened by pb_margin
+        # (the online PB's bounds) and the PB a new episode starts from.
+        training = [model.pb.detach() for model in models]
+        self._pb_lower = torch.stack([pb.min(dim=0).values for pb in training]) - self.config.pb_margin
+        self._pb_upper = torch.stack([pb.max(dim=0).values for pb in training]) + self.config.pb_margin
+        self._initial_pbs = (
+            initial.view(1, -1) if initial is not None else torch.stack([pb.mean(dim=0) for pb in training])
+        )
         self._stack = StackedPBLSTMs(models)
         self._state_mean = torch.as_tensor(run.state_normalizer.mean)
         self._state_std = torch.as_tensor(run.state_normalizer.std)
@@ -119,27 +107,27 @@ class Policy:
     @property
     def pb(self) -> np.ndarray:
         """The parametric bias in use (of the first network of an ensemble)."""
-        return self._members[0].pb.numpy().copy()
+        return self._pbs[0].numpy().copy()
 
     @property
     def pbs(self) -> np.ndarray:
         """The parametric bias in use of each network, (networks, pb_dim)."""
-        return torch.stack([m.pb for m in self._members]).numpy().copy()
+        return self._pbs.numpy().copy()
 
     @property
     def pb_lower(self) -> torch.Tensor:
         """Lower bound of the online PB (of the first network)."""
-        return self._members[0].pb_lower
+        return self._pb_lower[0]
 
     @property
     def pb_upper(self) -> torch.Tensor:
         """Upper bound of the online PB (of the first network)."""
-        return self._members[0].pb_upper
+        return self._pb_upper[0]
 
     @property
     def ensemble_size(self) -> int:
         """How many PB-LSTMs the policy averages (1: a single network)."""
-        return len(self._members)
+        return self._stack.size
 
     @property
     def steps(self) -> int:
@@ -158,8 +146,7 @@ class Policy:
         measured ones (the balance controller solves its own leg IK): the measured
         posture as u_0 is off the training data, and the policy then stays put. Without
         it the first step uses q_measured."""
-        for member in self._members:
-            member.Reset()
+        self._pbs = self._initial_pbs.clone()  # (networks, pb_dim), the PBs in use
         self._hidden = None  # (h, c), each (LSTM layers, networks, hidden); None: zeros
         # The online window: (LSTM state before the step, s, u) of the last W steps.
         self._window = collections.deque(maxlen=max(1, self.config.window))
@@ -202,17 +189,15 @@ class Policy:
         if self._predicted_state is not None:
             self._prediction_error = float(torch.sqrt(torch.mean((state - self._predicted_state) ** 2)))
         online = self.config.pb_mode == "online"
-        before = ([m.pb for m in self._members], self._hidden)
+        before = (self._pbs, self._hidden)
         if online and self._window and self._steps % max(1, self.config.update_every) == 0:
             self.UpdatePB(state)
         with torch.no_grad():
-            states, commands, hidden = self._stack.Step(state, command, self._Pbs(), self._hidden)
+            states, commands, hidden = self._stack.Step(state, command, self._pbs, self._hidden)
             predicted_state = states.mean(dim=0)
             q_next = commands.mean(dim=0) * self._command_std + self._command_mean
         if not bool(torch.all(torch.isfinite(q_next))):
-            for member, pb in zip(self._members, before[0], strict=True):
-                member.pb = pb
-            self._hidden = before[1]
+            self._pbs, self._hidden = before
             return q_next.double().numpy()
         if online:
             self._window.append((self._hidden, state, command))
@@ -233,9 +218,7 @@ class Policy:
         states = torch.stack([entry[1] for entry in self._window])
         commands = torch.stack([entry[2] for entry in self._window])
         targets = torch.cat([states[1:], current_state.view(1, -1)])
-        lower = torch.stack([m.pb_lower for m in self._members])
-        upper = torch.stack([m.pb_upper for m in self._members])
-        pb = self._Pbs()
+        pb = self._pbs.clone()
         for _ in range(self.config.iterations):
             pb.requires_grad_(True)
             predicted, _, _ = self._stack.Forward(states, commands, pb, hidden0)
@@ -245,22 +228,16 @@ class Policy:
                 change = -self.config.step_size * gradient
                 norms = torch.linalg.norm(change, dim=1, keepdim=True)
                 change = torch.where(norms > self.config.max_step, change * (self.config.max_step / norms), change)
-                pb = torch.maximum(torch.minimum(pb + change, upper), lower).detach()
+                pb = torch.maximum(torch.minimum(pb + change, self._pb_upper), self._pb_lower).detach()
         with torch.no_grad():
             predicted, _, hidden = self._stack.Forward(states, commands, pb, hidden0)
             errors = torch.mean((predicted - targets) ** 2, dim=(1, 2))
         accepted = torch.isfinite(errors) & torch.all(torch.isfinite(pb), dim=1)
-        for member, row, ok in zip(self._members, pb, accepted.tolist(), strict=True):
-            if ok:
-                member.pb = row.clone()
+        self._pbs = torch.where(accepted.view(-1, 1), pb, self._pbs)
         old = self._hidden if self._hidden is not None else tuple(torch.zeros_like(part) for part in hidden)
         keep = accepted.view(1, -1, 1)
         self._hidden = tuple(torch.where(keep, new, previous) for new, previous in zip(hidden, old, strict=True))
         return float(errors.mean())
-
-    def _Pbs(self) -> torch.Tensor:
-        """The networks' parametric biases in use, (networks, pb_dim)."""
-        return torch.stack([m.pb for m in self._members])
 
 
 def LoadPolicy(run_dir: str | os.PathLike, config: PolicyConfig | None = None) -> Policy:

@@ -206,10 +206,14 @@ def _RandomizedPBLSTM(config: PBLSTMConfig, seed: int) -> PBLSTM:
     return model.eval()
 
 
-def test_the_stacked_step_equals_each_network_stepped_alone():
+def _ThreeStacked() -> tuple[PBLSTMConfig, list[PBLSTM], StackedPBLSTMs]:
     config = PBLSTMConfig(input_widths=[24] * 4, lstm_hidden=16, output_widths=[20] * 3, num_demos=3)
     models = [_RandomizedPBLSTM(config, seed) for seed in range(3)]
-    stack = StackedPBLSTMs(models)
+    return config, models, StackedPBLSTMs(models)
+
+
+def test_the_stacked_step_equals_each_network_stepped_alone():
+    config, models, stack = _ThreeStacked()
     rng = torch.Generator().manual_seed(1)
     pbs = torch.randn(3, config.pb_dim, generator=rng)
     hiddens, stacked_hidden = [None] * 3, None
@@ -239,9 +243,7 @@ def test_stacking_networks_of_different_architectures_is_refused():
 
 
 def test_the_stacked_sequence_and_its_pb_gradient_equal_each_network_alone():
-    config = PBLSTMConfig(input_widths=[24] * 4, lstm_hidden=16, output_widths=[20] * 3, num_demos=3)
-    models = [_RandomizedPBLSTM(config, seed) for seed in range(3)]
-    stack = StackedPBLSTMs(models)
+    config, models, stack = _ThreeStacked()
     rng = torch.Generator().manual_seed(2)
     states = torch.randn(6, config.state_dim, generator=rng)
     commands = torch.randn(6, config.command_dim, generator=rng)

@@ -260,10 +260,17 @@ def test_the_batched_online_update_is_each_networks_own_rule(ensemble_dir, episo
     expected = []
     for k, model in enumerate(models):
         hidden0 = tuple(part[:, k : k + 1] for part in window[0][0])
-        member = policy._members[k]
         expected.append(
             _ReferenceOnlineUpdate(
-                model, hidden0, states, commands, targets, member.pb.clone(), config, member.pb_lower, member.pb_upper
+                model,
+                hidden0,
+                states,
+                commands,
+                targets,
+                policy._pbs[k].clone(),
+                config,
+                policy._pb_lower[k],
+                policy._pb_upper[k],
             )
         )
     start = policy.pbs
