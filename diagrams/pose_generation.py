@@ -67,6 +67,8 @@ def AddPoseGeneration(
     # The task's OPG settings (scenario controller.opg_*).
     if config.opg_com_weight is not None:
         opg_params.com_weight = float(config.opg_com_weight)
+    if config.opg_root_orientation_weight is not None:
+        opg_params.root_orientation_weight = float(config.opg_root_orientation_weight)
     opg_params.joint_limit_overrides = {
         **opg_params.joint_limit_overrides,
         **{name: [float(lo), float(hi)] for name, (lo, hi) in config.opg_joint_limits.items()},

@@ -127,6 +127,9 @@ class ControllerConfig:
     # and joint ranges (rad, [lower, upper] by joint name) that replace or add to the
     # OPG's joint_limit_overrides (e.g. the knees of the box lift, kept out of the stand).
     opg_com_weight: float | None = None
+    # The root (pelvis) orientation task's weight (1/rad, OptPoseGeneratorParams.
+    # root_orientation_weight; unset: the OPG's default).
+    opg_root_orientation_weight: float | None = None
     opg_joint_limits: dict[str, list[float]] = field(default_factory=dict)
     # The pelvis the HFPG solves the arms from (HighFreqPoseGeneratorParams.arms_pelvis):
     # "balance" (default: the hands hold their world targets wherever the balance
@@ -283,6 +286,8 @@ def _Validate(scenario: Scenario, source: str):
         fail("controller.opg_nlp_solver", f"'{controller.opg_nlp_solver}' is not one of ['snopt', 'ipopt']")
     if controller.opg_com_weight is not None and not controller.opg_com_weight > 0:
         fail("controller.opg_com_weight", "must be positive")
+    if controller.opg_root_orientation_weight is not None and not controller.opg_root_orientation_weight > 0:
+        fail("controller.opg_root_orientation_weight", "must be positive")
     from wbil.models.jaxon import JOINT_NAMES
 
     if controller.hfpg_arms_pelvis not in ("balance", "opg"):

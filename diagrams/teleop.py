@@ -18,13 +18,13 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 
 from pydrake.geometry import Meshcat
-from pydrake.math import RigidTransform
+from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from wbil.diagrams.pose_generation import AddPoseGeneration, PoseGenerationSystems
 from wbil.diagrams.scenario import Scenario
 from wbil.diagrams.simulate import AddBalanceController
 from wbil.diagrams.station import InitialJointPositions, MakeStation, StationInfo
-from wbil.models.jaxon import END_EFFECTOR_FRAMES
+from wbil.models.jaxon import END_EFFECTOR_FRAMES, PELVIS_BODY
 from wbil.systems.messages import END_EFFECTORS
 from wbil.systems.reactive_demonstrator import ReactiveBoxDemonstrator
 from wbil.systems.tablis_interface import TablisInterface, TablisInterfaceParams
@@ -299,8 +299,8 @@ class _HandFeedbackRecorder:
 
 class TeleopTrace:
     """Time series of a teleoperation run for plots: the TargetPoseGenerator's hand targets
-    and the achieved hand positions, the measured foot heights, the contact mode and the
-    hands' feedback force (cockpit z)."""
+    and the achieved hand positions, the measured foot heights, the pelvis orientation
+    (world roll, pitch, yaw), the contact mode and the hands' feedback force (cockpit z)."""
 
     def __init__(self, diagram: Diagram, info: StationInfo):
         self._plant = info.plant
@@ -310,7 +310,8 @@ class TeleopTrace:
         self._frames = {
             name: info.plant.GetFrameByName(END_EFFECTOR_FRAMES[name], info.robot) for name in END_EFFECTORS
         }
-        self.rows = {key: [] for key in ("t", "hand_target", "hand", "foot_z", "mode", "feedback_z")}
+        self._pelvis = info.plant.GetBodyByName(PELVIS_BODY, info.robot)
+        self.rows = {key: [] for key in ("t", "hand_target", "hand", "foot_z", "pelvis_rpy", "mode", "feedback_z")}
 
     def Sample(self, root):
         plant_context = self._plant.GetMyContextFromRoot(root)
@@ -322,6 +323,7 @@ class TeleopTrace:
         self.rows["foot_z"].append(
             [self._frames[f].CalcPoseInWorld(plant_context).translation()[2] for f in ("right_foot", "left_foot")]
         )
+        self.rows["pelvis_rpy"].append(RollPitchYaw(self._pelvis.EvalPoseInWorld(plant_context).rotation()).vector())
         fsc_context = self._fsc.GetMyContextFromRoot(root)
         self.rows["mode"].append(self._fsc.GetOutputPort("contact_mode").Eval(fsc_context).mode)
         feedback = self._interface.GetOutputPort("feedback").Eval(self._interface.GetMyContextFromRoot(root))

@@ -12,5 +12,9 @@ objects:
     xyz_range: [0.03, 0.02, 0.0]
     yaw_range_deg: 5.0
 task: trash_can
+# The pelvis kept near upright (the OPG's default weight, 1/rad, let torque minimization
+# roll, pitch and yaw it by 0.3 rad on one leg, and the scripted runs of seeds 24 and 43
+# fell; docs/teleop.md "Trash can: the pelvis orientation weight").
+controller: {opg_root_orientation_weight: 20.0}
 # An autonomous run (wbil eval) lasts as long as a demonstration and its settling.
 teleop: {autonomy_duration_s: 19.0}

@@ -58,8 +58,10 @@ def test_a_scenario_sets_its_tasks_opg_weight_and_joint_ranges():
     defaults = OptPoseGeneratorParams()
     params = Opg("controller: {opg_com_weight: 30.0, opg_joint_limits: {RLEG_JOINT3: [0.25, 1.0]}}")
     assert params.com_weight == 30.0
+    assert params.root_orientation_weight == defaults.root_orientation_weight
     assert params.joint_limit_overrides["RLEG_JOINT3"] == [0.25, 1.0]
     assert params.joint_limit_overrides["LLEG_JOINT3"] == defaults.joint_limit_overrides["LLEG_JOINT3"]
+    assert Opg("controller: {opg_root_orientation_weight: 20.0}").root_orientation_weight == 20.0
     params = Opg("name: plain")
     assert params.com_weight == defaults.com_weight
     assert params.joint_limit_overrides == defaults.joint_limit_overrides

@@ -58,6 +58,11 @@ def test_controller_opg_settings_are_checked():
     assert LoadScenarioFromString("name: x").controller.opg_com_weight is None
     with pytest.raises(ScenarioError, match=r"controller\.opg_com_weight"):
         LoadScenarioFromString("controller: {opg_com_weight: 0.0}")
+    controller = LoadScenarioFromString("controller: {opg_root_orientation_weight: 20.0}").controller
+    assert controller.opg_root_orientation_weight == 20.0
+    assert LoadScenarioFromString("name: x").controller.opg_root_orientation_weight is None
+    with pytest.raises(ScenarioError, match=r"controller\.opg_root_orientation_weight"):
+        LoadScenarioFromString("controller: {opg_root_orientation_weight: -1.0}")
     with pytest.raises(ScenarioError, match=r"controller\.opg_joint_limits\.KNEE': unknown joint"):
         LoadScenarioFromString("controller: {opg_joint_limits: {KNEE: [0.25, 1.0]}}")
     with pytest.raises(ScenarioError, match=r"controller\.opg_joint_limits\.RLEG_JOINT3"):

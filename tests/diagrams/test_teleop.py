@@ -53,6 +53,24 @@ def test_scripted_trash_can_opens_the_lid_on_one_leg_and_comes_back():
 
 
 @pytest.mark.slow
+def test_scripted_trash_can_keeps_the_pelvis_upright_on_one_leg():
+    """Seed 24 (the pedal in front of the robot's middle) fell with the OPG's default
+    root orientation weight: torque minimization rolled, pitched and yawed the pelvis by
+    0.3-0.4 rad, and the stance leg hopped. The trash can's scenario weights it 20."""
+    import numpy as np
+
+    result = RunTeleop(_Scenario("trash_can"), seed=24, trace=True)
+    assert not result["fell"]
+    assert result["success"], result["metrics"]
+    trace = result["trace"]
+    one_leg = np.array([mode != "double" for mode in trace["mode"]])
+    tilt = np.abs(trace["pelvis_rpy"][one_leg])
+    # A transient as the COM shifts (the command lifts the foot while both are held), then level.
+    assert tilt.max(axis=0)[:2].max() < 0.3, tilt.max(axis=0)
+    assert np.median(tilt, axis=0).max() < 0.1, np.median(tilt, axis=0)
+
+
+@pytest.mark.slow
 def test_scripted_box_lift_hooks_the_handles_and_the_operator_feels_the_box():
     import numpy as np
 
