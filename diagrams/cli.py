@@ -282,6 +282,10 @@ def train(
     state_hold: float | None = typer.Option(
         None, help="share of PB-LSTM training windows whose observations are held (default: the config's)"
     ),
+    command_hold: float | None = typer.Option(
+        None,
+        help="share of the state-held training windows whose input commands are held too (default: the config's)",
+    ),
     encoder: str | None = typer.Option(
         None, help="autoencoder encoder: conv (linear code) or keypoints (spatial soft-argmax); default: the config's"
     ),
@@ -318,6 +322,10 @@ def train(
         if not 0.0 <= state_hold <= 1.0:
             _Fail(f"--state-hold {state_hold} is not within [0, 1]")
         config.state_hold = state_hold
+    if command_hold is not None:
+        if not 0.0 <= command_hold <= 1.0:
+            _Fail(f"--command-hold {command_hold} is not within [0, 1]")
+        config.command_hold = command_hold
     if corrective_gain is not None:
         if not 0.0 < corrective_gain <= 1.0:
             _Fail(f"--corrective-gain {corrective_gain} is not within (0, 1]")
@@ -466,21 +474,41 @@ def figures(
 def probe(
     policy: str = typer.Option(..., help="training run folder (wbil train --out)"),
     data: str = typer.Option(..., help="its demonstrations (wbil collect --out)"),
+    stalls: bool = typer.Option(
+        False, "--stalls", help="instead: does the policy start each next motion after a stop by itself"
+    ),
+    episodes: int | None = typer.Option(None, help="--stalls: probe the first N demonstrations (default: all)"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object with the results"),
 ):
     """How well the run's 12-number image latent carries the object's pose (x, y, yaw):
     leave-one-out RMS error of a linear probe on the demonstrations' frames, next to the
-    spread of the truth (learning/probe.py)."""
+    spread of the truth (learning/probe.py). With --stalls: at each stop of the
+    demonstrations, the observations frozen, does the policy start the next motion
+    (learning/stall_probe.py)."""
     from wbil.learning.checkpoint import CheckpointError
     from wbil.learning.episodes import EpisodeError
     from wbil.learning.probe import ProbeLatent
+    from wbil.learning.stall_probe import ProbeRunStalls
 
+    if episodes is not None and episodes < 1:
+        _Fail(f"--episodes {episodes} must be at least 1")
     try:
-        result = ProbeLatent(policy, data)
+        result = ProbeRunStalls(policy, data, episodes) if stalls else ProbeLatent(policy, data)
     except (CheckpointError, EpisodeError, ValueError, FileNotFoundError) as e:
         _Fail(str(e))
     if as_json:
         _PrintResult(result, True)
+        return
+    if stalls:
+        typer.echo(
+            f"{result['num_episodes']} demonstrations: the policy started {result['started']} of their "
+            f"{result['stops']} stops' next motions with the observations frozen"
+        )
+        for row in result["per_stop"]:
+            typer.echo(
+                f"  episode {row['episode']} at {row['stop_t_s']} s, stop {row['stop_s']} s: "
+                f"{'started after ' + str(row['delay_s']) + ' s' if row['delay_s'] is not None else 'stalled'}"
+            )
         return
     typer.echo(f"{result['num_episodes']} demonstrations; object pose spread (std): {result['truth_std']}")
     for frame in result["frames"]:

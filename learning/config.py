@@ -114,6 +114,15 @@ class TrainConfig:
     # commands and memory; in closed loop those consequences come only from its own,
     # smaller, motion, and without this the policy's first move died out (docs/learning.md).
     state_hold: float = 0.5
+    # Command hold (0..1): the share of the state-held windows whose input commands u_t
+    # are held from the same step too (the targets still move). At a stop of the
+    # demonstrator (the pedal held down, the foot over its rest spot) the next motion's
+    # onset shows in a teacher-forced window's inputs (the demonstrator's own u_t, and
+    # the observations it causes) one step after it starts, so a network can learn to
+    # copy the onset instead of timing it. In closed loop its inputs only move when it
+    # moves, and it stays at the stop for ever (docs/learning.md, "The trash can's
+    # stalls"). With both inputs held, the targets' onset must come from its memory.
+    command_hold: float = 0.0
     # Gradient norm clip.
     grad_clip: float = 1.0
 

@@ -313,12 +313,16 @@ def PBLSTMLoss(
     input_noise: float = 0.0,
     generator=None,
     state_hold: float = 0.0,
+    command_hold: float = 0.0,
 ) -> tuple[torch.Tensor, dict]:
     """Next-step MSE over a window (lerobot-style ``forward(batch) -> (loss, info)``).
 
     Inputs are steps [0, L-1) of the window, targets steps [1, L); the mask of the
     target step weights it. The input u is ``batch[COMMAND_INPUT]`` where given (the
-    executed command of corrective episodes), else the command itself. Returns (loss,
+    executed command of corrective episodes), else the command itself. ``state_hold``:
+    the share of windows whose observed states are held from a random step on;
+    ``command_hold``: the share of those whose input commands are held from the same
+    step too (TrainConfig). Returns (loss,
     {"hidden": (h, c) after the window's inputs, "state_loss", "command_loss"}).
     """
     state, command, mask = batch[STATE], batch[COMMAND], batch[MASK]
@@ -331,6 +335,10 @@ def PBLSTMLoss(
         steps = torch.arange(length)
         source = torch.where(held[:, None] & (steps[None, :] > onset[:, None]), onset[:, None], steps[None, :])
         inputs_s = torch.gather(inputs_s, 1, source[:, :, None].expand_as(inputs_s))
+        if command_hold > 0:
+            both = held & (torch.rand(count, generator=generator) < command_hold)
+            source_u = torch.where(both[:, None], source, steps[None, :])
+            inputs_u = torch.gather(inputs_u, 1, source_u[:, :, None].expand_as(inputs_u))
     if input_noise > 0:
         inputs_s = inputs_s + input_noise * torch.randn(inputs_s.shape, generator=generator)
         inputs_u = inputs_u + input_noise * torch.randn(inputs_u.shape, generator=generator)
@@ -385,7 +393,9 @@ def TrainPBLSTM(
                 steps = batch[MASK][:, 1:].sum().item()
                 if steps == 0:
                     break
-                loss, info = PBLSTMLoss(model, batch, hidden, config.input_noise, generator, config.state_hold)
+                loss, info = PBLSTMLoss(
+                    model, batch, hidden, config.input_noise, generator, config.state_hold, config.command_hold
+                )
                 optimizer.zero_grad()
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(weights, config.grad_clip)

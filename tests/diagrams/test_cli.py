@@ -167,6 +167,9 @@ def test_probe_and_train_options_give_clear_errors(tmp_path):
     result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--ensemble", "0")
     assert result.returncode == 2, result
     assert "--ensemble 0 must be at least 1" in result.stderr and "Traceback" not in result.stderr
+    result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--command-hold", "1.5")
+    assert result.returncode == 2, result
+    assert "--command-hold 1.5 is not within [0, 1]" in result.stderr and "Traceback" not in result.stderr
 
 
 def test_probe_json_on_a_small_run(tmp_path):
@@ -183,3 +186,19 @@ def test_probe_json_on_a_small_run(tmp_path):
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout)
     assert report["num_episodes"] == 4 and len(report["frames"]) == 3
+    # The stall probe on the same run: every stop of the demonstrations is reported.
+    result = _Run(
+        "probe",
+        "--policy",
+        str(tmp_path / "run"),
+        "--data",
+        str(tmp_path / "data"),
+        "--stalls",
+        "--episodes",
+        "2",
+        "--json",
+    )
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert report["num_episodes"] == 2 and report["stops"] == len(report["per_stop"])
+    assert 0 <= report["started"] <= report["stops"]

@@ -247,6 +247,28 @@ def test_state_hold_holds_each_held_window_from_one_step_on():
     assert torch.equal(recorder.calls[0][0], original)
 
 
+def test_command_hold_holds_the_commands_of_held_windows_from_the_states_onset():
+    from wbil.learning.config import COMMAND, STATE
+    from wbil.learning.train import PBLSTMLoss
+
+    batch = _Window()
+    recorder = _InputRecorder(_SmallModel())
+    PBLSTMLoss(recorder, batch, state_hold=1.0, command_hold=1.0, generator=torch.Generator().manual_seed(3))
+    ((held_s, held_u),) = recorder.calls
+    original_s, original_u = batch[STATE][:, :-1], batch[COMMAND][:, :-1]
+    for k in range(len(held_s)):
+        same = [torch.equal(held_s[k, t], original_s[k, t]) for t in range(held_s.shape[1])]
+        onset = same.index(False) - 1 if False in same else held_s.shape[1] - 1
+        # The commands follow the recording up to the states' onset, then hold its value.
+        assert torch.equal(held_u[k, : onset + 1], original_u[k, : onset + 1])
+        assert torch.equal(held_u[k, onset:], original_u[k, onset].expand_as(held_u[k, onset:]))
+    # command_hold 0 (the default): the commands are the recording, the states still held.
+    recorder.calls.clear()
+    PBLSTMLoss(recorder, batch, state_hold=1.0, generator=torch.Generator().manual_seed(3))
+    ((again_s, again_u),) = recorder.calls
+    assert torch.equal(again_u, original_u) and torch.equal(again_s, held_s)
+
+
 def test_pad_idle_end_repeats_the_last_frame():
     from wbil.learning.train import PadIdleEnd
 
