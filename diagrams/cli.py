@@ -334,11 +334,49 @@ def train(
         if ensemble < 1:
             _Fail(f"--ensemble {ensemble} must be at least 1")
         config.ensemble = ensemble
+    if command_hold is None:
+        settings, scenarios = TaskTrainingSettings(data)
+        if "command_hold" in settings:
+            config.command_hold = settings["command_hold"]
+            if not as_json:
+                typer.echo(
+                    f"command hold {config.command_hold} (scenario {', '.join(scenarios)}: training.command_hold)"
+                )
     try:
         summary = Train(data, out, config, progress=not as_json)
     except (EpisodeError, ValueError, FileNotFoundError) as e:
         _Fail(str(e))
     _PrintResult(summary if as_json else {k: v for k, v in summary.items() if not isinstance(v, dict | list)}, as_json)
+
+
+def TaskTrainingSettings(data_dirs: list[str]) -> tuple[dict, list[str]]:
+    """The training settings of the scenarios the demonstrations in ``data_dirs`` were
+    recorded with (scenario ``training``; their episodes' metadata), and those scenarios'
+    names. A setting is returned only when every scenario sets it to the same value; a
+    scenario that no longer loads contributes nothing."""
+    from wbil.learning.episodes import EpisodeError, ListEpisodes, LoadEpisode
+
+    names = set()
+    for directory in data_dirs:
+        if not os.path.isdir(directory):
+            continue
+        for path in ListEpisodes(directory, strict=False):
+            try:
+                names.add(LoadEpisode(path, images=False).metadata.scenario)
+            except EpisodeError:
+                continue  # training reports it
+    values = {}
+    for name in sorted(names):
+        try:
+            values[name] = LoadScenario(name).training
+        except ScenarioError:
+            values[name] = None
+    settings = {}
+    if values and all(v is not None for v in values.values()):
+        holds = {v.command_hold for v in values.values()}
+        if len(holds) == 1 and None not in holds:
+            settings["command_hold"] = holds.pop()
+    return settings, sorted(names)
 
 
 def _TeleopWorker(job):

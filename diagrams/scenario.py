@@ -155,6 +155,18 @@ class TeleopConfig:
 
 
 @dataclass
+class TrainingConfig:
+    """The task's training settings: what `wbil train` uses on demonstrations recorded
+    with this scenario, unless its own options say otherwise (learning/config.py
+    TrainConfig; unset: TrainConfig's default)."""
+
+    # TrainConfig.command_hold: the trash can's policy must time its next motion at the
+    # demonstrator's stops (docs/learning.md, "The trash can's stalls"); the box's must
+    # react to what it touches, and the hold made it worse there.
+    command_hold: float | None = None
+
+
+@dataclass
 class PushConfig:
     """An optional impulse at the pelvis (world-frame force held for a duration)."""
 
@@ -188,6 +200,7 @@ class Scenario:
     visualization: VisualizationConfig = field(default_factory=VisualizationConfig)
     pushes: list[PushConfig] = field(default_factory=list)
     teleop: TeleopConfig = field(default_factory=TeleopConfig)
+    training: TrainingConfig = field(default_factory=TrainingConfig)
 
 
 OBJECT_KINDS = ("box", "trash_can", "cloth")
@@ -288,6 +301,9 @@ def _Validate(scenario: Scenario, source: str):
         fail("controller.opg_com_weight", "must be positive")
     if controller.opg_root_orientation_weight is not None and not controller.opg_root_orientation_weight > 0:
         fail("controller.opg_root_orientation_weight", "must be positive")
+    hold = scenario.training.command_hold
+    if hold is not None and not 0.0 <= hold <= 1.0:
+        fail("training.command_hold", "must be within [0, 1]")
     from wbil.models.jaxon import JOINT_NAMES
 
     if controller.hfpg_arms_pelvis not in ("balance", "opg"):

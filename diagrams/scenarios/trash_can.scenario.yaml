@@ -16,5 +16,8 @@ task: trash_can
 # roll, pitch and yaw it by 0.3 rad on one leg, and the scripted runs of seeds 24 and 43
 # fell; docs/teleop.md "Trash can: the pelvis orientation weight").
 controller: {opg_root_orientation_weight: 20.0}
+# wbil train on these demonstrations holds the command inputs with the observations
+# (docs/learning.md, "The trash can's stalls": 0 / 20 -> 20 / 20).
+training: {command_hold: 1.0}
 # An autonomous run (wbil eval) lasts as long as a demonstration and its settling.
 teleop: {autonomy_duration_s: 19.0}

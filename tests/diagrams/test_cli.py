@@ -172,6 +172,28 @@ def test_probe_and_train_options_give_clear_errors(tmp_path):
     assert "--command-hold 1.5 is not within [0, 1]" in result.stderr and "Traceback" not in result.stderr
 
 
+def test_train_takes_the_tasks_training_settings_from_the_demonstrations_scenario(tmp_path):
+    from wbil.diagrams.cli import TaskTrainingSettings
+    from wbil.diagrams.scenario import LoadScenario
+    from wbil.learning.episodes import WriteEpisode
+    from wbil.learning.synthetic import MakeSyntheticEpisode
+
+    def Data(name, scenarios):
+        for seed, scenario in enumerate(scenarios):
+            episode = MakeSyntheticEpisode(length=5, seed=seed)
+            episode.metadata.scenario = scenario
+            WriteEpisode(tmp_path / name, episode)
+        return str(tmp_path / name)
+
+    hold = LoadScenario("trash_can").training.command_hold
+    assert hold == 1.0
+    assert TaskTrainingSettings([Data("trash", ["trash_can", "trash_can"])]) == ({"command_hold": hold}, ["trash_can"])
+    assert TaskTrainingSettings([Data("box", ["box_lift"])]) == ({}, ["box_lift"])
+    # Demonstrations of tasks that disagree, or of a scenario that no longer loads: no setting.
+    assert TaskTrainingSettings([str(tmp_path / "trash"), str(tmp_path / "box")])[0] == {}
+    assert TaskTrainingSettings([Data("gone", ["/nonexistent/x.scenario.yaml"])])[0] == {}
+
+
 def test_probe_json_on_a_small_run(tmp_path):
     from wbil.learning.checkpoint import MakeUntrainedRun
     from wbil.learning.episodes import WriteEpisode

@@ -63,6 +63,10 @@ def test_controller_opg_settings_are_checked():
     assert LoadScenarioFromString("name: x").controller.opg_root_orientation_weight is None
     with pytest.raises(ScenarioError, match=r"controller\.opg_root_orientation_weight"):
         LoadScenarioFromString("controller: {opg_root_orientation_weight: -1.0}")
+    assert LoadScenarioFromString("training: {command_hold: 0.5}").training.command_hold == 0.5
+    assert LoadScenarioFromString("name: x").training.command_hold is None
+    with pytest.raises(ScenarioError, match=r"training\.command_hold"):
+        LoadScenarioFromString("training: {command_hold: 2.0}")
     with pytest.raises(ScenarioError, match=r"controller\.opg_joint_limits\.KNEE': unknown joint"):
         LoadScenarioFromString("controller: {opg_joint_limits: {KNEE: [0.25, 1.0]}}")
     with pytest.raises(ScenarioError, match=r"controller\.opg_joint_limits\.RLEG_JOINT3"):
