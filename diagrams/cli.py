@@ -354,7 +354,7 @@ def TaskTrainingSettings(data_dirs: list[str]) -> tuple[dict, list[str]]:
     recorded with (scenario ``training``; their episodes' metadata), and those scenarios'
     names. A setting is returned only when every scenario sets it to the same value; a
     scenario that no longer loads contributes nothing."""
-    from wbil.learning.episodes import EpisodeError, ListEpisodes, LoadEpisode
+    from wbil.learning.episodes import EpisodeError, EpisodeSummary, ListEpisodes
 
     names = set()
     for directory in data_dirs:
@@ -362,7 +362,8 @@ def TaskTrainingSettings(data_dirs: list[str]) -> tuple[dict, list[str]]:
             continue
         for path in ListEpisodes(directory, strict=False):
             try:
-                names.add(LoadEpisode(path, images=False).metadata.scenario)
+                summary = EpisodeSummary(path)
+                names.add(summary["scenario"] or summary["task"])
             except EpisodeError:
                 continue  # training reports it
     values = {}

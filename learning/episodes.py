@@ -342,6 +342,14 @@ def _Summary(f: h5py.File, path: Path) -> dict:
     }
 
 
+def EpisodeSummary(path: str | os.PathLike) -> dict:
+    """An episode file's attributes (task, scenario, seed, operator, success, fell,
+    length), without reading its arrays; EpisodeError names an unreadable file."""
+    path = Path(path)
+    with _OpenChecked(path) as f:
+        return _Summary(f, path)
+
+
 def LoadEpisode(path: str | os.PathLike, images: bool = True) -> Episode:
     """Reads and validates one episode file (EpisodeError, naming the file, on any problem).
 

@@ -21,6 +21,7 @@ it starts them at about the demonstration's time.
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,12 +66,12 @@ def FindStops(
     return stops
 
 
-def _Replay(policy, episode: Episode, start: int, freeze: int, steps: int) -> np.ndarray:
-    """The policy's commands (steps, joints) when it is fed the episode from ``start`` with
+def _Replay(policy, episode: Episode, freeze: int, steps: int) -> np.ndarray:
+    """The policy's commands (steps, joints) when it is fed the episode from its start with
     its own commands, the observations frozen from index ``freeze`` on."""
-    policy.Reset(command=episode.q_command[start].astype(np.float64))
+    policy.Reset(command=episode.q_command[0].astype(np.float64))
     out = []
-    for t in range(start, start + steps):
+    for t in range(steps):
         k = min(t, freeze, len(episode.time) - 1)
         out.append(policy.Step(episode.image[k], episode.wrench[k], episode.q_measured[k]))
     return np.asarray(out)
@@ -78,7 +79,7 @@ def _Replay(policy, episode: Episode, start: int, freeze: int, steps: int) -> np
 
 def ProbeStalls(
     policy,
-    episodes: list[Episode],
+    episodes: Iterable[Episode],
     slack_s: float = 1.0,
     motion_s: float = 0.5,
     train_config: TrainConfig | None = None,
@@ -105,7 +106,7 @@ def ProbeStalls(
             budget = length + max(1, round(slack_s / period))
             # Step i of the replay outputs the command for index i + 1; the stop's pose is
             # q[stop.start], and the observations freeze at that step.
-            commands = _Replay(policy, episode, 0, stop.start, stop.start + budget)
+            commands = _Replay(policy, episode, stop.start, stop.start + budget)
             at_stop = commands[stop.start - 1] if stop.start > 0 else q[0]
             demo_motion = np.abs(q[min(stop.end + motion, len(q) - 1)] - q[stop.end])
             joint = int(np.argmax(demo_motion))
@@ -142,5 +143,5 @@ def ProbeRunStalls(
         paths = paths[:episodes]
     if not paths:
         raise ValueError(f"no successful demonstrations in {data_dir}")
-    result = ProbeStalls(policy, [LoadEpisode(p) for p in paths], **kwargs)
+    result = ProbeStalls(policy, (LoadEpisode(p) for p in paths), **kwargs)  # one in memory at a time
     return {"run": str(run_dir), "data": str(data_dir), "num_episodes": len(paths), **result}
