@@ -53,6 +53,7 @@ from wbil.systems.task_demonstrators import (
     BAR_RADIUS,
     BOX_APPROACH_ABOVE,
     BOX_APPROACH_OUT,
+    BOX_HOOK_IN,
     BOX_INSERT_BELOW,
     BOX_LIFT,
     FINGER_RADIUS,
@@ -245,10 +246,10 @@ class ReactiveBoxDemonstrator(TablisSource):
         if phase == "lower":
             return bar + BOX_APPROACH_OUT * outward - below * up
         if phase == "in":
-            return bar - below * up
+            return bar - BOX_HOOK_IN * outward - below * up
         if phase in ("lift", "hold"):
             # The bar's place on the stand (the box rises with the hooks), 13 cm above it.
-            rest = bar.copy()
+            rest = bar - BOX_HOOK_IN * outward
             rest[2] = self._box_z0 + HANDLE_Z
             return rest + BOX_LIFT * up
         raise ValueError(phase)

@@ -191,6 +191,12 @@ BOX_APPROACH_OUT = 0.10
 BOX_APPROACH_ABOVE = 0.06
 BOX_INSERT_BELOW = 0.035
 BOX_LIFT = 0.13
+# How far in from the bar's axis the hook point goes (m), so that the bar sits in the crook
+# of the fingers, 1.5 mm clear of the palm (the palm's face touches the bar at 7.5 mm):
+# the finger tips then reach 3.1 cm past the bar's axis instead of 2.5. A hook placed too
+# far in is stopped by the palm at the bar and still lifts; one placed 3 cm out loses the
+# bar (scripted lifts with one hook misplaced, docs/learning.md, "The box's hooks").
+BOX_HOOK_IN = 0.006
 
 
 def HookRotation(R_WBox: RotationMatrix, side: float) -> RotationMatrix:
@@ -199,12 +205,15 @@ def HookRotation(R_WBox: RotationMatrix, side: float) -> RotationMatrix:
     return R_WBox @ RotationMatrix.MakeZRotation(-side * np.pi / 2)
 
 
-def BoxLiftDemonstration(layout: TaskLayout, style: DemonstratorStyle) -> ScriptedOperator:
+def BoxLiftDemonstration(
+    layout: TaskLayout, style: DemonstratorStyle, misplace: dict[str, float] | None = None
+) -> ScriptedOperator:
     """Lock the fingers (Rb-4, Lb-4) and turn the hands so that the hooks point at the box
     (the palms face the handles from outside, fingers level); bring each hook point
     outside and above its handle bar, lower it below the bar (the OPG bends the knees:
     the scenario's task settings keep the knees clear of the stand and the COM over the
-    feet), wait for the robot to settle, move in under the bar, raise the hooks slowly to
+    feet), wait for the robot to settle, move in under the bar until the bar is over the
+    crook of the fingers (``BOX_HOOK_IN``), raise the hooks slowly to
     the bar until the weight comes on (the paper: slowly where the hand force changes
     most), lift the box vertically and hold it. From the reach on, the operator watches
     the hands and corrects what they command (VisualServo): the balance controller moves
@@ -239,10 +248,11 @@ def BoxLiftDemonstration(layout: TaskLayout, style: DemonstratorStyle) -> Script
     plan.Servo(*hands, gain=2.0)
     plan.Move(3.0, **{n: At(n, BOX_APPROACH_OUT, -below) for n in hands})
     plan.Wait(2.0)
-    plan.Move(2.0, **{n: At(n, 0.0, -below) for n in hands})
+    hook = {n: misplace.get(n, 0.0) - BOX_HOOK_IN for n in hands}
+    plan.Move(2.0, **{n: At(n, hook[n], -below) for n in hands})
     plan.Pause()
-    plan.Move(1.0, **{n: At(n, 0.0, -touch) for n in hands})
-    plan.Move(4.0, **{n: At(n, 0.0, BOX_LIFT) for n in hands})
+    plan.Move(1.0, **{n: At(n, hook[n], -touch) for n in hands})
+    plan.Move(4.0, **{n: At(n, hook[n], BOX_LIFT) for n in hands})
     plan.Wait(3.0)
     plan.Press(*RECORD)
     plan.Wait(0.5)

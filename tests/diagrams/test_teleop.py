@@ -97,6 +97,27 @@ def test_scripted_box_lift_hooks_the_handles_and_the_operator_feels_the_box():
     assert abs((before - held) - weight) < 0.1 * weight, (before, held)
 
 
+@pytest.mark.slow
+def test_box_hooks_in_the_crook_of_the_fingers_lift_with_one_hook_misplaced_outward(monkeypatch):
+    """The demonstrator puts each bar in the crook of the fingers (BOX_HOOK_IN in from the
+    bar's axis). With the right hook 3 cm further out (2.4 cm out of the axis, the finger
+    tips 1 mm past it) the box still lifts; with the hook point on the bar's axis, the
+    same 3 cm (the tips 5 mm short of the axis) lose the bar (docs/learning.md)."""
+    import functools
+
+    import wbil.systems.task_demonstrators as demonstrators
+
+    demo = functools.partial(demonstrators.BoxLiftDemonstration, misplace={"right_hand": 0.03})
+    monkeypatch.setitem(demonstrators.DEMONSTRATIONS, "box_lift", demo)
+    result = RunTeleop(_Scenario("box_lift"), seed=0)
+    assert not result["fell"], result["fall_reason"]
+    assert result["success"], result["metrics"]
+    monkeypatch.setattr(demonstrators, "BOX_HOOK_IN", 0.0)
+    result = RunTeleop(_Scenario("box_lift"), seed=0)
+    assert not result["success"] and not result["fell"], result["metrics"]
+    assert result["metrics"]["box_rise_max_m"] < 0.1
+
+
 def test_cloth_grasp_catches_only_a_closed_hand_near_the_tab_and_lets_go_when_it_opens():
     from wbil.diagrams.grasp import CAPTURE_DISTANCE, FingerClosure, NextGraspActive
     from wbil.systems.tablis_interface import TablisInterfaceParams
