@@ -218,7 +218,15 @@ def BoxLiftDemonstration(
     most), lift the box vertically and hold it. From the reach on, the operator watches
     the hands and corrects what they command (VisualServo): the balance controller moves
     the base away from the plan (most when it leans back against the load), and the
-    hands with it."""
+    hands with it.
+
+    ``misplace``: hand name -> how much further out (m) than ``BOX_HOOK_IN`` that hand
+    puts its hook point from the move-in on (a clumsy operator; it tests the grip's margin).
+    """
+    misplace = misplace or {}
+    unknown = set(misplace) - {"left_hand", "right_hand"}
+    if unknown:
+        raise ValueError(f"misplace: unknown hands {sorted(unknown)} (have left_hand, right_hand)")
     X_WBox = layout.objects["box"]
     R_WBox = X_WBox.rotation()
     hands = {}
