@@ -161,8 +161,9 @@ class TrainingConfig:
     TrainConfig; unset: TrainConfig's default)."""
 
     # TrainConfig.command_hold: the trash can's policy must time its next motion at the
-    # demonstrator's stops (docs/learning.md, "The trash can's stalls"); the box's must
-    # react to what it touches, and the hold made it worse there.
+    # demonstrator's stops (docs/learning.md, "The trash can's stalls"); the box's too,
+    # but it must also react to what it touches: a hold of 1.0 made it worse there, 0.5
+    # is its setting ("The box's hooks").
     command_hold: float | None = None
 
 

@@ -24,6 +24,10 @@ controller:
   opg_com_weight: 30.0
   opg_joint_limits: {RLEG_JOINT3: [0.25, 1.0], LLEG_JOINT3: [0.25, 1.0]}
 task: box_lift
+# wbil train on these demonstrations holds the command inputs with the observations in
+# half of the state-held windows (docs/learning.md, "The box's hooks": training seed 0
+# stopped under the bars, 9 / 20 -> 20 / 20).
+training: {command_hold: 0.5}
 # An autonomous run (wbil eval) lasts as long as a demonstration and its settling
 # (the 45 scripted demonstrations of seeds 0-44 end at 17.5-22.6 s).
 teleop: {autonomy_duration_s: 24.0}

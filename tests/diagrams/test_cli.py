@@ -188,8 +188,13 @@ def test_train_takes_the_tasks_training_settings_from_the_demonstrations_scenari
     hold = LoadScenario("trash_can").training.command_hold
     assert hold == 1.0
     assert TaskTrainingSettings([Data("trash", ["trash_can", "trash_can"])]) == ({"command_hold": hold}, ["trash_can"])
-    assert TaskTrainingSettings([Data("box", ["box_lift"])]) == ({}, ["box_lift"])
-    # Demonstrations of tasks that disagree, or of a scenario that no longer loads: no setting.
+    box = LoadScenario("box_lift").training.command_hold
+    assert box == 0.5
+    assert TaskTrainingSettings([Data("box", ["box_lift"])]) == ({"command_hold": box}, ["box_lift"])
+    # A task without a training setting, demonstrations of tasks that disagree, or of a
+    # scenario that no longer loads: no setting.
+    assert LoadScenario("cloth").training.command_hold is None
+    assert TaskTrainingSettings([Data("cloth", ["cloth"])]) == ({}, ["cloth"])
     assert TaskTrainingSettings([str(tmp_path / "trash"), str(tmp_path / "box")])[0] == {}
     assert TaskTrainingSettings([Data("gone", ["/nonexistent/x.scenario.yaml"])])[0] == {}
 
