@@ -86,6 +86,11 @@ class ClothGrasp:
         self.active = False
         self.events: list[tuple[float, str, float]] = []
         self.min_distance = float("inf")
+        # The closest approach while the fingers were closed enough to catch and the grasp was
+        # off (a missed catch, or the catch itself): the distance, and the tab's offset from
+        # the grasp point (world x forward, y left, z up, m) there.
+        self.closed_min_distance = float("inf")
+        self.closed_offset: list[float] | None = None
 
     def Start(self, root):
         """Turns the weld off (call once, before the run)."""
@@ -101,19 +106,28 @@ class ClothGrasp:
         plant_context = self._plant.GetMyContextFromRoot(root)
         return FingerClosure([j.get_angle(plant_context) for j in self._joints])
 
-    def Distance(self, root) -> float:
-        """From the hand's grasp point to the tab's centre (m)."""
+    def Offset(self, root) -> np.ndarray:
+        """The tab's centre from the hand's grasp point (world, m)."""
         plant_context = self._plant.GetMyContextFromRoot(root)
         p_grasp = self._frame.CalcPoseInWorld(plant_context) @ GRASP_POINT
         p_tab = self._task.grasp_tab.EvalPoseInWorld(plant_context).translation()
-        return float(np.linalg.norm(p_tab - p_grasp))
+        return p_tab - p_grasp
+
+    def Distance(self, root) -> float:
+        """From the hand's grasp point to the tab's centre (m)."""
+        return float(np.linalg.norm(self.Offset(root)))
 
     def Sample(self, root):
         from wbil.diagrams.task_objects import SetClothGraspActive
 
-        distance = self.Distance(root)
+        offset = self.Offset(root)
+        distance = float(np.linalg.norm(offset))
         self.min_distance = min(self.min_distance, distance)
-        active = NextGraspActive(self.active, self.Closure(root), distance)
+        closure = self.Closure(root)
+        if not self.active and closure >= CLOSE_THRESHOLD and distance < self.closed_min_distance:
+            self.closed_min_distance = distance
+            self.closed_offset = [round(float(v), 4) for v in offset]
+        active = NextGraspActive(self.active, closure, distance)
         if active != self.active:
             SetClothGraspActive(self._plant, self._plant.GetMyContextFromRoot(root), self._task, active)
             self.events.append((round(root.get_time(), 3), "grasp" if active else "release", round(distance, 4)))

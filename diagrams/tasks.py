@@ -150,6 +150,11 @@ class BoxLiftMonitor(TaskMonitor):
         }
 
 
+def _Finite(value: float) -> float | None:
+    """``value``, or None where it is not finite (JSON has no infinity)."""
+    return float(value) if math.isfinite(value) else None
+
+
 class ClothMonitor(TaskMonitor):
     task = "cloth"
 
@@ -187,6 +192,10 @@ class ClothMonitor(TaskMonitor):
             "uncovered_fraction_end": fraction,
             "grasp_events": list(self.grasp.events) if self.grasp is not None else [],
             "grasp_min_distance_m": self.grasp.min_distance if self.grasp is not None else None,
+            # While the fingers were closed and the grasp off (diagrams/grasp.py): where the
+            # hand missed the tab, or where it caught it.
+            "grasp_closed_min_distance_m": _Finite(self.grasp.closed_min_distance) if self.grasp is not None else None,
+            "grasp_closed_offset_m": self.grasp.closed_offset if self.grasp is not None else None,
         }
 
 

@@ -1,5 +1,6 @@
 """The teleoperation diagram end to end: scripted operators doing the paper's tasks."""
 
+import numpy as np
 import pytest
 from wbil.diagrams.scenario import LoadScenario
 from wbil.diagrams.teleop import MakeTeleopDiagram, RunTeleop
@@ -155,6 +156,10 @@ def test_scripted_cloth_pulls_the_cloth_off_the_cube():
     assert not result["fell"], result["fall_reason"]
     assert metrics["uncovered_fraction_start"] <= 0.2
     assert [event for _, event, _ in metrics["grasp_events"]] == ["grasp", "release"]
+    # The closest approach of the closed fingers with the grasp off is the catch itself.
+    closed = metrics["grasp_closed_min_distance_m"]
+    assert closed == pytest.approx(metrics["grasp_events"][0][2], abs=1e-4)
+    assert np.linalg.norm(metrics["grasp_closed_offset_m"]) == pytest.approx(closed, abs=1e-3)
     # Seed 0 uncovers 0.84 of the cube (success: >= 0.8). The pull barely clears the cube,
     # so this regression bound asks for most of it, not for the success margin.
     assert metrics["uncovered_fraction_end"] > 0.5, metrics
