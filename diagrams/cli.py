@@ -286,6 +286,11 @@ def train(
         None,
         help="share of the state-held training windows whose input commands are held too (default: the config's)",
     ),
+    free_run: float | None = typer.Option(
+        None,
+        help="share of training windows that feed the network's own predicted commands back "
+        "as their input (default: the config's)",
+    ),
     encoder: str | None = typer.Option(
         None, help="autoencoder encoder: conv (linear code) or keypoints (spatial soft-argmax); default: the config's"
     ),
@@ -326,6 +331,10 @@ def train(
         if not 0.0 <= command_hold <= 1.0:
             _Fail(f"--command-hold {command_hold} is not within [0, 1]")
         config.command_hold = command_hold
+    if free_run is not None:
+        if not 0.0 <= free_run <= 1.0:
+            _Fail(f"--free-run {free_run} is not within [0, 1]")
+        config.free_run = free_run
     if corrective_gain is not None:
         if not 0.0 < corrective_gain <= 1.0:
             _Fail(f"--corrective-gain {corrective_gain} is not within (0, 1]")
@@ -517,13 +526,19 @@ def probe(
         False, "--stalls", help="instead: does the policy start each next motion after a stop by itself"
     ),
     episodes: int | None = typer.Option(None, help="--stalls: probe the first N demonstrations (default: all)"),
+    aim: bool = typer.Option(
+        False, "--aim", help="instead: does the network's free-run reach follow the object's place (x, y)"
+    ),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object with the results"),
 ):
     """How well the run's 12-number image latent carries the object's pose (x, y, yaw):
     leave-one-out RMS error of a linear probe on the demonstrations' frames, next to the
     spread of the truth (learning/probe.py). With --stalls: at each stop of the
     demonstrations, the observations frozen, does the policy start the next motion
-    (learning/stall_probe.py)."""
+    (learning/stall_probe.py). With --aim: generated from the demonstrations' own
+    observations, does the networks' reach follow where the object is (slope 1) or go to
+    the same place whatever the layout (slope 0) (learning/aim_probe.py)."""
+    from wbil.learning.aim_probe import ProbeAim
     from wbil.learning.checkpoint import CheckpointError
     from wbil.learning.episodes import EpisodeError
     from wbil.learning.probe import ProbeLatent
@@ -531,12 +546,31 @@ def probe(
 
     if episodes is not None and episodes < 1:
         _Fail(f"--episodes {episodes} must be at least 1")
+    if stalls and aim:
+        _Fail("--stalls and --aim are two probes: give one")
     try:
-        result = ProbeRunStalls(policy, data, episodes) if stalls else ProbeLatent(policy, data)
+        if stalls:
+            result = ProbeRunStalls(policy, data, episodes)
+        elif aim:
+            result = ProbeAim(policy, data)
+        else:
+            result = ProbeLatent(policy, data)
     except (CheckpointError, EpisodeError, ValueError, FileNotFoundError) as e:
         _Fail(str(e))
     if as_json:
         _PrintResult(result, True)
+        return
+    if aim:
+        typer.echo(
+            f"{result['num_episodes']} demonstrations, {result['networks']} networks, reach judged at the "
+            f"{result['reference']}"
+        )
+        for axis in "xy":
+            r = result[axis]
+            typer.echo(
+                f"  {axis}: slope {r['slope']} (1 follows the layout, 0 ignores it), aim error RMS {r['rms_cm']} cm; "
+                f"map LOO RMS {r['map_loo_rms_cm']} cm, layout spread {r['truth_std_cm']} cm"
+            )
         return
     if stalls:
         typer.echo(

@@ -123,6 +123,16 @@ class TrainConfig:
     # moves, and it stays at the stop for ever (docs/learning.md, "The trash can's
     # stalls"). With both inputs held, the targets' onset must come from its memory.
     command_hold: float = 0.0
+    # Free-run windows (0..1): the share of minibatch windows in which, from a random step
+    # of the window on (one for the minibatch), the input command u_t is the network's
+    # own prediction of it (fed back as the policy runs; gradients flow through it within
+    # the window) while the observations stay recorded. Teacher-forced, u_t already says
+    # where the arm is, and reading the object's place from the image pays only for the
+    # next step's small difference; fed back, a reach that ignores the layout misses by
+    # the whole offset. Such windows skip the observation and command holds and cost
+    # about 3 times as much. Tried on the cloth, whose networks ignore the layout: 0.5 did
+    # not make them follow it (docs/learning.md, "The cloth's reach").
+    free_run: float = 0.0
     # Gradient norm clip.
     grad_clip: float = 1.0
 

@@ -314,6 +314,7 @@ def PBLSTMLoss(
     generator=None,
     state_hold: float = 0.0,
     command_hold: float = 0.0,
+    free_run: bool = False,
 ) -> tuple[torch.Tensor, dict]:
     """Next-step MSE over a window (lerobot-style ``forward(batch) -> (loss, info)``).
 
@@ -322,11 +323,15 @@ def PBLSTMLoss(
     executed command of corrective episodes), else the command itself. ``state_hold``:
     the share of windows whose observed states are held from a random step on;
     ``command_hold``: the share of those whose input commands are held from the same
-    step too (TrainConfig). Returns (loss,
+    step too (TrainConfig). ``free_run``: this window feeds each sequence's own
+    predicted u back as its input u_t from a random step on (TrainConfig.free_run; the
+    holds are skipped). Returns (loss,
     {"hidden": (h, c) after the window's inputs, "state_loss", "command_loss"}).
     """
-    state, command, mask = batch[STATE], batch[COMMAND], batch[MASK]
+    state, command = batch[STATE], batch[COMMAND]
     inputs_s, inputs_u = state[:, :-1], batch.get(COMMAND_INPUT, command)[:, :-1]
+    if free_run:
+        return _FreeRunLoss(model, batch, inputs_s, inputs_u, hidden, input_noise, generator)
     if state_hold > 0:
         # In a random share of the windows, hold the observed state from a random step on.
         count, length = inputs_s.shape[:2]
@@ -344,6 +349,30 @@ def PBLSTMLoss(
         inputs_u = inputs_u + input_noise * torch.randn(inputs_u.shape, generator=generator)
     pb = model.pb[batch[DEMO_INDEX]]
     predicted_s, predicted_u, hidden = model(inputs_s, inputs_u, pb, hidden)
+    return _WindowLoss(model, batch, predicted_s, predicted_u, hidden)
+
+
+def _FreeRunLoss(model, batch, inputs_s, inputs_u, hidden, input_noise, generator):
+    """PBLSTMLoss of a free-run window: teacher-forced up to a random step of the window
+    (one onset for the minibatch), then stepped one step at a time with the network's
+    own last predicted u as the input u_t (not detached)."""
+    length = inputs_s.shape[1]
+    onset = int(torch.randint(0, length, (1,), generator=generator))
+    if input_noise > 0:
+        inputs_s = inputs_s + input_noise * torch.randn(inputs_s.shape, generator=generator)
+        inputs_u = inputs_u + input_noise * torch.randn(inputs_u.shape, generator=generator)
+    pb = model.pb[batch[DEMO_INDEX]]
+    s, u, hidden = model(inputs_s[:, : onset + 1], inputs_u[:, : onset + 1], pb, hidden)
+    outputs_s, outputs_u = [s], [u]
+    for t in range(onset + 1, length):
+        s, u, hidden = model(inputs_s[:, t : t + 1], u[:, -1:], pb, hidden)
+        outputs_s.append(s)
+        outputs_u.append(u)
+    return _WindowLoss(model, batch, torch.cat(outputs_s, dim=1), torch.cat(outputs_u, dim=1), hidden)
+
+
+def _WindowLoss(model, batch, predicted_s, predicted_u, hidden):
+    state, command, mask = batch[STATE], batch[COMMAND], batch[MASK]
     target_mask = mask[:, 1:]
     dims = model.output_dim
     state_loss = _MaskedMse(predicted_s, state[:, 1:], target_mask)
@@ -393,8 +422,16 @@ def TrainPBLSTM(
                 steps = batch[MASK][:, 1:].sum().item()
                 if steps == 0:
                     break
+                free = config.free_run > 0 and bool(torch.rand(1, generator=generator) < config.free_run)
                 loss, info = PBLSTMLoss(
-                    model, batch, hidden, config.input_noise, generator, config.state_hold, config.command_hold
+                    model,
+                    batch,
+                    hidden,
+                    config.input_noise,
+                    generator,
+                    config.state_hold,
+                    config.command_hold,
+                    free,
                 )
                 optimizer.zero_grad()
                 loss.backward()

@@ -170,6 +170,12 @@ def test_probe_and_train_options_give_clear_errors(tmp_path):
     result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--command-hold", "1.5")
     assert result.returncode == 2, result
     assert "--command-hold 1.5 is not within [0, 1]" in result.stderr and "Traceback" not in result.stderr
+    result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--free-run", "-0.1")
+    assert result.returncode == 2, result
+    assert "--free-run -0.1 is not within [0, 1]" in result.stderr and "Traceback" not in result.stderr
+    result = _Run("probe", "--policy", missing, "--data", str(tmp_path), "--stalls", "--aim")
+    assert result.returncode == 2, result
+    assert "--stalls and --aim are two probes" in result.stderr and "Traceback" not in result.stderr
 
 
 def test_train_takes_the_tasks_training_settings_from_the_demonstrations_scenario(tmp_path):
@@ -229,3 +235,24 @@ def test_probe_json_on_a_small_run(tmp_path):
     report = json.loads(result.stdout)
     assert report["num_episodes"] == 2 and report["stops"] == len(report["per_stop"])
     assert 0 <= report["started"] <= report["stops"]
+
+
+def test_probe_aim_prints_the_slope_per_axis(tmp_path):
+    from wbil.learning.checkpoint import MakeUntrainedRun
+    from wbil.learning.episodes import WriteEpisode
+    from wbil.learning.synthetic import MakeSyntheticEpisode
+
+    for seed in range(4):
+        episode = MakeSyntheticEpisode(length=40, seed=seed)
+        episode.metadata.scenario = "box_lift"
+        WriteEpisode(tmp_path / "data", episode)
+    MakeUntrainedRun(tmp_path / "run", num_demos=4)
+    args = ("probe", "--policy", str(tmp_path / "run"), "--data", str(tmp_path / "data"), "--aim")
+    result = _Run(*args, "--json")
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert report["num_episodes"] == 4 and report["networks"] == 1
+    assert {"slope", "rms_cm", "map_loo_rms_cm", "truth_std_cm"} <= set(report["x"]) and "y" in report
+    result = _Run(*args)
+    assert result.returncode == 0, result.stderr
+    assert "x: slope" in result.stdout and "y: slope" in result.stdout

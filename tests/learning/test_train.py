@@ -269,6 +269,51 @@ def test_command_hold_holds_the_commands_of_held_windows_from_the_states_onset()
     assert torch.equal(again_u, original_u) and torch.equal(again_s, held_s)
 
 
+def test_free_run_window_feeds_the_networks_own_commands_back_from_one_step_on():
+    from wbil.learning.config import COMMAND, STATE
+    from wbil.learning.train import PBLSTMLoss
+
+    class Recorder(_InputRecorder):
+        def forward(self, state, command, pb, hidden=None):
+            s, u, hidden = super().forward(state, command, pb, hidden)
+            self.outputs.append(u.detach().clone())
+            self.raw.append(u)
+            return s, u, hidden
+
+    batch = _Window()
+    recorder = Recorder(_SmallModel())
+    recorder.outputs, recorder.raw = [], []
+    loss, _ = PBLSTMLoss(recorder, batch, free_run=True, generator=torch.Generator().manual_seed(5))
+    original_s, original_u = batch[STATE][:, :-1], batch[COMMAND][:, :-1]
+    steps = original_s.shape[1]
+    (first_s, first_u), later = recorder.calls[0], recorder.calls[1:]
+    onset = first_s.shape[1] - 1
+    assert onset < steps - 1, "this generator seed draws an onset inside the window"
+    # Teacher-forced up to the onset, then one step per call: the recorded state, and the
+    # network's own last predicted command as the input command.
+    assert torch.equal(first_s, original_s[:, : onset + 1]) and torch.equal(first_u, original_u[:, : onset + 1])
+    assert len(later) == steps - 1 - onset
+    for i, (s, u) in enumerate(later):
+        t = onset + 1 + i
+        assert torch.equal(s, original_s[:, t : t + 1])
+        assert torch.equal(u, recorder.outputs[i][:, -1:])
+        assert not torch.allclose(u, original_u[:, t : t + 1])
+    # The gradient flows through the fed-back command: with the onset step's own target
+    # masked out, its prediction still gets a gradient, from the later steps it feeds.
+    from wbil.learning.config import MASK
+
+    batch[MASK][:, onset + 1] = 0.0
+    recorder.calls, recorder.outputs, recorder.raw = [], [], []
+    loss, _ = PBLSTMLoss(recorder, batch, free_run=True, generator=torch.Generator().manual_seed(5))
+    (gradient,) = torch.autograd.grad(loss, recorder.raw[0])
+    assert gradient[:, :-1].abs().sum() > 0 and gradient[:, -1].abs().sum() > 0
+    # Teacher-forced, the same masked prediction gets none.
+    recorder.raw = []
+    teacher, _ = PBLSTMLoss(recorder, batch)
+    (gradient,) = torch.autograd.grad(teacher, recorder.raw[0])
+    assert gradient[:, onset].abs().sum() == 0 and gradient[:, :onset].abs().sum() > 0
+
+
 def test_pad_idle_end_repeats_the_last_frame():
     from wbil.learning.train import PadIdleEnd
 
