@@ -113,10 +113,6 @@ class ClothGrasp:
         p_tab = self._task.grasp_tab.EvalPoseInWorld(plant_context).translation()
         return p_tab - p_grasp
 
-    def Distance(self, root) -> float:
-        """From the hand's grasp point to the tab's centre (m)."""
-        return float(np.linalg.norm(self.Offset(root)))
-
     def Sample(self, root):
         from wbil.diagrams.task_objects import SetClothGraspActive
 

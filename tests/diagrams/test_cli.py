@@ -205,16 +205,21 @@ def test_train_takes_the_tasks_training_settings_from_the_demonstrations_scenari
     assert TaskTrainingSettings([Data("gone", ["/nonexistent/x.scenario.yaml"])])[0] == {}
 
 
-def test_probe_json_on_a_small_run(tmp_path):
+def _ProbeData(tmp_path, length):
+    """4 synthetic box demonstrations of ``length`` steps and an untrained run for them."""
     from wbil.learning.checkpoint import MakeUntrainedRun
     from wbil.learning.episodes import WriteEpisode
     from wbil.learning.synthetic import MakeSyntheticEpisode
 
     for seed in range(4):
-        episode = MakeSyntheticEpisode(length=10, seed=seed)
+        episode = MakeSyntheticEpisode(length=length, seed=seed)
         episode.metadata.scenario = "box_lift"
         WriteEpisode(tmp_path / "data", episode)
     MakeUntrainedRun(tmp_path / "run", num_demos=4)
+
+
+def test_probe_json_on_a_small_run(tmp_path):
+    _ProbeData(tmp_path, length=10)
     result = _Run("probe", "--policy", str(tmp_path / "run"), "--data", str(tmp_path / "data"), "--json")
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout)
@@ -238,15 +243,7 @@ def test_probe_json_on_a_small_run(tmp_path):
 
 
 def test_probe_aim_prints_the_slope_per_axis(tmp_path):
-    from wbil.learning.checkpoint import MakeUntrainedRun
-    from wbil.learning.episodes import WriteEpisode
-    from wbil.learning.synthetic import MakeSyntheticEpisode
-
-    for seed in range(4):
-        episode = MakeSyntheticEpisode(length=40, seed=seed)
-        episode.metadata.scenario = "box_lift"
-        WriteEpisode(tmp_path / "data", episode)
-    MakeUntrainedRun(tmp_path / "run", num_demos=4)
+    _ProbeData(tmp_path, length=40)  # long enough that the synthetic reach has begun
     args = ("probe", "--policy", str(tmp_path / "run"), "--data", str(tmp_path / "data"), "--aim")
     result = _Run(*args, "--json")
     assert result.returncode == 0, result.stderr
