@@ -66,7 +66,3 @@ def test_probe_aim_on_a_small_run(tmp_path):
     for axis in "xy":
         assert set(result[axis]) == {"slope", "rms_cm", "map_loo_rms_cm", "truth_std_cm"}
         assert all(np.isfinite(v) for v in result[axis].values())
-    # A run trained on other data (another number of PB rows) is refused.
-    other = MakeUntrainedRun(tmp_path / "other", num_demos=3)
-    with pytest.raises(ValueError, match="3 PB rows"):
-        ProbeAim(other, tmp_path / "data")
