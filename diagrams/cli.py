@@ -291,6 +291,14 @@ def train(
         help="share of training windows that feed the network's own predicted commands back "
         "as their input (default: the config's)",
     ),
+    free_run_start: float | None = typer.Option(
+        None,
+        help="share of minibatches whose first window runs free from the sequence's first step "
+        "(the reach from the start pose; default: the config's)",
+    ),
+    state_loss_weight: float | None = typer.Option(
+        None, help="weight of the state part of the PB-LSTM loss, >= 0 (1: MSE over s and u; default: the config's)"
+    ),
     encoder: str | None = typer.Option(
         None, help="autoencoder encoder: conv (linear code) or keypoints (spatial soft-argmax); default: the config's"
     ),
@@ -335,6 +343,14 @@ def train(
         if not 0.0 <= free_run <= 1.0:
             _Fail(f"--free-run {free_run} is not within [0, 1]")
         config.free_run = free_run
+    if free_run_start is not None:
+        if not 0.0 <= free_run_start <= 1.0:
+            _Fail(f"--free-run-start {free_run_start} is not within [0, 1]")
+        config.free_run_start = free_run_start
+    if state_loss_weight is not None:
+        if not (state_loss_weight >= 0.0 and math.isfinite(state_loss_weight)):
+            _Fail(f"--state-loss-weight {state_loss_weight} must be a finite number >= 0")
+        config.state_loss_weight = state_loss_weight
     if corrective_gain is not None:
         if not 0.0 < corrective_gain <= 1.0:
             _Fail(f"--corrective-gain {corrective_gain} is not within (0, 1]")

@@ -133,6 +133,18 @@ class TrainConfig:
     # about 3 times as much. Tried on the cloth, whose networks ignore the layout: 0.5 did
     # not make them follow it (docs/learning.md, "The cloth's reach").
     free_run: float = 0.0
+    # Free-run from the start (0..1): the share of minibatches whose first window (each
+    # sequence's first seq_length steps, from the start pose: the cloth's whole reach)
+    # runs free from its first step: every input command but the first is the network's
+    # own. A random onset (free_run) mostly starts where the demonstrator's command has
+    # already carried the arm to the layout's place; from the start pose the reach can
+    # only find the object from the observations.
+    free_run_start: float = 0.0
+    # Weight of the state part of the PB-LSTM's training loss (1: the paper's MSE over all
+    # of s and u). The predicted image latent dominates that loss, and the part of the
+    # command that follows the object's place is a small share of it (docs/learning.md,
+    # "The cloth's reach from the start pose"); below 1 the command counts more.
+    state_loss_weight: float = 1.0
     # Gradient norm clip.
     grad_clip: float = 1.0
 

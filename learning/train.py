@@ -315,6 +315,8 @@ def PBLSTMLoss(
     state_hold: float = 0.0,
     command_hold: float = 0.0,
     free_run: bool = False,
+    free_run_onset: int | None = None,
+    state_weight: float = 1.0,
 ) -> tuple[torch.Tensor, dict]:
     """Next-step MSE over a window (lerobot-style ``forward(batch) -> (loss, info)``).
 
@@ -325,13 +327,18 @@ def PBLSTMLoss(
     ``command_hold``: the share of those whose input commands are held from the same
     step too (TrainConfig). ``free_run``: this window feeds each sequence's own
     predicted u back as its input u_t from a random step on (TrainConfig.free_run; the
-    holds are skipped). Returns (loss,
+    holds are skipped), or from step ``free_run_onset`` on where given (0: all but the
+    window's first input command are the network's own). ``state_weight`` scales the
+    state part of the loss (TrainConfig.state_loss_weight; 1: the MSE over all of s and
+    u). Returns (loss,
     {"hidden": (h, c) after the window's inputs, "state_loss", "command_loss"}).
     """
     state, command = batch[STATE], batch[COMMAND]
     inputs_s, inputs_u = state[:, :-1], batch.get(COMMAND_INPUT, command)[:, :-1]
     if free_run:
-        return _FreeRunLoss(model, batch, inputs_s, inputs_u, hidden, input_noise, generator)
+        pb = model.pb[batch[DEMO_INDEX]]
+        predictions = _FreeRunLoss(model, pb, inputs_s, inputs_u, hidden, input_noise, generator, free_run_onset)
+        return _WindowLoss(model, batch, *predictions, state_weight)
     if state_hold > 0:
         # In a random share of the windows, hold the observed state from a random step on.
         count, length = inputs_s.shape[:2]
@@ -349,36 +356,39 @@ def PBLSTMLoss(
         inputs_u = inputs_u + input_noise * torch.randn(inputs_u.shape, generator=generator)
     pb = model.pb[batch[DEMO_INDEX]]
     predicted_s, predicted_u, hidden = model(inputs_s, inputs_u, pb, hidden)
-    return _WindowLoss(model, batch, predicted_s, predicted_u, hidden)
+    return _WindowLoss(model, batch, predicted_s, predicted_u, hidden, state_weight)
 
 
-def _FreeRunLoss(model, batch, inputs_s, inputs_u, hidden, input_noise, generator):
-    """PBLSTMLoss of a free-run window: teacher-forced up to a random step of the window
-    (one onset for the minibatch), then stepped one step at a time with the network's
-    own last predicted u as the input u_t (not detached)."""
+def _FreeRunLoss(model, pb, inputs_s, inputs_u, hidden, input_noise, generator, onset=None):
+    """The predictions (s, u, hidden) of a free-run window: teacher-forced up to step
+    ``onset`` of the window (None: a random one, one for the minibatch), then stepped one
+    step at a time with the network's own last predicted u as the input u_t (not detached)."""
     length = inputs_s.shape[1]
-    onset = int(torch.randint(0, length, (1,), generator=generator))
+    if onset is None:
+        onset = int(torch.randint(0, length, (1,), generator=generator))
+    elif not 0 <= onset < length:
+        raise ValueError(f"free-run onset {onset} is outside the window's {length} input steps")
     if input_noise > 0:
         inputs_s = inputs_s + input_noise * torch.randn(inputs_s.shape, generator=generator)
         inputs_u = inputs_u + input_noise * torch.randn(inputs_u.shape, generator=generator)
-    pb = model.pb[batch[DEMO_INDEX]]
     s, u, hidden = model(inputs_s[:, : onset + 1], inputs_u[:, : onset + 1], pb, hidden)
     outputs_s, outputs_u = [s], [u]
     for t in range(onset + 1, length):
         s, u, hidden = model(inputs_s[:, t : t + 1], u[:, -1:], pb, hidden)
         outputs_s.append(s)
         outputs_u.append(u)
-    return _WindowLoss(model, batch, torch.cat(outputs_s, dim=1), torch.cat(outputs_u, dim=1), hidden)
+    return torch.cat(outputs_s, dim=1), torch.cat(outputs_u, dim=1), hidden
 
 
-def _WindowLoss(model, batch, predicted_s, predicted_u, hidden):
+def _WindowLoss(model, batch, predicted_s, predicted_u, hidden, state_weight=1.0):
     state, command, mask = batch[STATE], batch[COMMAND], batch[MASK]
     target_mask = mask[:, 1:]
     dims = model.output_dim
     state_loss = _MaskedMse(predicted_s, state[:, 1:], target_mask)
     command_loss = _MaskedMse(predicted_u, command[:, 1:], target_mask)
-    # MSE over all of (s, u): weight each part by its share of the output dims.
-    loss = (state_loss * predicted_s.shape[-1] + command_loss * predicted_u.shape[-1]) / dims
+    # MSE over all of (s, u): weight each part by its share of the output dims (the state's
+    # share scaled by state_weight).
+    loss = (state_weight * state_loss * predicted_s.shape[-1] + command_loss * predicted_u.shape[-1]) / dims
     return loss, {"hidden": hidden, "state_loss": state_loss.detach(), "command_loss": command_loss.detach()}
 
 
@@ -422,7 +432,11 @@ def TrainPBLSTM(
                 steps = batch[MASK][:, 1:].sum().item()
                 if steps == 0:
                     break
-                free = config.free_run > 0 and bool(torch.rand(1, generator=generator) < config.free_run)
+                # The first window of a sequence may run free from its first step (the reach
+                # from the start pose, TrainConfig.free_run_start); any window from a random one.
+                start = t0 == 0 and config.free_run_start > 0
+                start = start and bool(torch.rand(1, generator=generator) < config.free_run_start)
+                free = start or (config.free_run > 0 and bool(torch.rand(1, generator=generator) < config.free_run))
                 loss, info = PBLSTMLoss(
                     model,
                     batch,
@@ -432,6 +446,8 @@ def TrainPBLSTM(
                     config.state_hold,
                     config.command_hold,
                     free,
+                    0 if start else None,
+                    config.state_loss_weight,
                 )
                 optimizer.zero_grad()
                 loss.backward()

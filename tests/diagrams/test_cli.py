@@ -173,6 +173,12 @@ def test_probe_and_train_options_give_clear_errors(tmp_path):
     result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--free-run", "-0.1")
     assert result.returncode == 2, result
     assert "--free-run -0.1 is not within [0, 1]" in result.stderr and "Traceback" not in result.stderr
+    result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--free-run-start", "2")
+    assert result.returncode == 2, result
+    assert "--free-run-start 2.0 is not within [0, 1]" in result.stderr and "Traceback" not in result.stderr
+    result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--state-loss-weight", "nan")
+    assert result.returncode == 2, result
+    assert "--state-loss-weight nan must be a finite number >= 0" in result.stderr and "Traceback" not in result.stderr
     result = _Run("probe", "--policy", missing, "--data", str(tmp_path), "--stalls", "--aim")
     assert result.returncode == 2, result
     assert "--stalls and --aim are two probes" in result.stderr and "Traceback" not in result.stderr

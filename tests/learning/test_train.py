@@ -314,6 +314,74 @@ def test_free_run_window_feeds_the_networks_own_commands_back_from_one_step_on()
     assert gradient[:, onset].abs().sum() == 0 and gradient[:, :onset].abs().sum() > 0
 
 
+def test_free_run_from_the_start_feeds_back_every_command_but_the_first():
+    from wbil.learning.config import COMMAND, STATE
+    from wbil.learning.train import PBLSTMLoss
+
+    class Recorder(_InputRecorder):
+        def forward(self, state, command, pb, hidden=None):
+            s, u, hidden = super().forward(state, command, pb, hidden)
+            self.outputs.append(u.detach().clone())
+            return s, u, hidden
+
+    batch = _Window()
+    recorder = Recorder(_SmallModel())
+    recorder.outputs = []
+    PBLSTMLoss(recorder, batch, free_run=True, free_run_onset=0)
+    original_s, original_u = batch[STATE][:, :-1], batch[COMMAND][:, :-1]
+    (first_s, first_u), later = recorder.calls[0], recorder.calls[1:]
+    # Only the first step is the recording's; every later input command is the network's.
+    assert torch.equal(first_s, original_s[:, :1]) and torch.equal(first_u, original_u[:, :1])
+    assert len(later) == original_s.shape[1] - 1
+    for i, (s, u) in enumerate(later):
+        assert torch.equal(s, original_s[:, i + 1 : i + 2])
+        assert torch.equal(u, recorder.outputs[i][:, -1:])
+    with pytest.raises(ValueError, match="onset 99 is outside"):
+        PBLSTMLoss(recorder, batch, free_run=True, free_run_onset=99)
+
+
+def test_free_run_start_runs_each_sequences_first_window_free_and_no_other():
+    from wbil.learning import train as train_module
+    from wbil.learning.config import TrainConfig
+
+    calls = []
+    original = train_module.PBLSTMLoss
+
+    def Spy(model, batch, hidden, noise, generator, state_hold, command_hold, free, onset, state_weight):
+        calls.append((hidden is None, free, onset))
+        return original(model, batch, hidden, noise, generator, state_hold, command_hold, free, onset, state_weight)
+
+    rng = np.random.default_rng(0)
+    states = [rng.normal(size=(n, 4)).astype(np.float32) for n in (10, 13, 9)]
+    commands = [rng.normal(size=(n, 3)).astype(np.float32) for n in (10, 13, 9)]
+    normalizers = [Normalizer.Fit(np.concatenate(x), 1e-2) for x in (states, commands)]
+    sequences = MakeSequences(states, commands, *normalizers)
+    config = TrainConfig(pblstm=SMALL, epochs=2, batch=2, seq_length=4, free_run_start=1.0, figures=False)
+    train_module.PBLSTMLoss = Spy
+    try:
+        train_module.TrainPBLSTM(sequences, config, progress=False)
+    finally:
+        train_module.PBLSTMLoss = original
+    assert calls and any(not first for first, _, _ in calls)
+    for first, free, onset in calls:
+        # A minibatch's first window (fresh LSTM state) runs free from step 0; the rest are teacher-forced.
+        assert (free, onset) == ((True, 0) if first else (False, None))
+
+
+def test_state_loss_weight_scales_the_state_part_of_the_loss():
+    from wbil.learning.train import PBLSTMLoss
+
+    batch, model = _Window(), _SmallModel()
+    full, info = PBLSTMLoss(model, batch)
+    half, _ = PBLSTMLoss(model, batch, state_weight=0.5)
+    none, _ = PBLSTMLoss(model, batch, state_weight=0.0)
+    state_dims, command_dims = batch["state"].shape[-1], batch["command"].shape[-1]
+    dims = state_dims + command_dims
+    assert torch.allclose(none, info["command_loss"] * command_dims / dims)
+    assert torch.allclose(full, (info["state_loss"] * state_dims + info["command_loss"] * command_dims) / dims)
+    assert torch.allclose(half, (0.5 * info["state_loss"] * state_dims + info["command_loss"] * command_dims) / dims)
+
+
 def test_pad_idle_end_repeats_the_last_frame():
     from wbil.learning.train import PadIdleEnd
 
