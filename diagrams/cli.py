@@ -331,22 +331,14 @@ def train(
         if encoder not in ENCODERS:
             _Fail(f"--encoder {encoder!r} is not one of {', '.join(ENCODERS)}")
         config.autoencoder.encoder = encoder
-    if state_hold is not None:
-        if not 0.0 <= state_hold <= 1.0:
-            _Fail(f"--state-hold {state_hold} is not within [0, 1]")
-        config.state_hold = state_hold
-    if command_hold is not None:
-        if not 0.0 <= command_hold <= 1.0:
-            _Fail(f"--command-hold {command_hold} is not within [0, 1]")
-        config.command_hold = command_hold
-    if free_run is not None:
-        if not 0.0 <= free_run <= 1.0:
-            _Fail(f"--free-run {free_run} is not within [0, 1]")
-        config.free_run = free_run
-    if free_run_start is not None:
-        if not 0.0 <= free_run_start <= 1.0:
-            _Fail(f"--free-run-start {free_run_start} is not within [0, 1]")
-        config.free_run_start = free_run_start
+    # The shares (0..1) of the training windows: each option sets the TrainConfig field of its name.
+    shares = {"state_hold": state_hold, "command_hold": command_hold, "free_run": free_run}
+    shares["free_run_start"] = free_run_start
+    for name, share in shares.items():
+        if share is not None:
+            if not 0.0 <= share <= 1.0:
+                _Fail(f"--{name.replace('_', '-')} {share} is not within [0, 1]")
+            setattr(config, name, share)
     if state_loss_weight is not None:
         if not (state_loss_weight >= 0.0 and math.isfinite(state_loss_weight)):
             _Fail(f"--state-loss-weight {state_loss_weight} must be a finite number >= 0")

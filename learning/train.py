@@ -337,7 +337,7 @@ def PBLSTMLoss(
     inputs_s, inputs_u = state[:, :-1], batch.get(COMMAND_INPUT, command)[:, :-1]
     if free_run:
         pb = model.pb[batch[DEMO_INDEX]]
-        predictions = _FreeRunLoss(model, pb, inputs_s, inputs_u, hidden, input_noise, generator, free_run_onset)
+        predictions = _FreeRunPredictions(model, pb, inputs_s, inputs_u, hidden, input_noise, generator, free_run_onset)
         return _WindowLoss(model, batch, *predictions, state_weight)
     if state_hold > 0:
         # In a random share of the windows, hold the observed state from a random step on.
@@ -359,7 +359,7 @@ def PBLSTMLoss(
     return _WindowLoss(model, batch, predicted_s, predicted_u, hidden, state_weight)
 
 
-def _FreeRunLoss(model, pb, inputs_s, inputs_u, hidden, input_noise, generator, onset=None):
+def _FreeRunPredictions(model, pb, inputs_s, inputs_u, hidden, input_noise, generator, onset=None):
     """The predictions (s, u, hidden) of a free-run window: teacher-forced up to step
     ``onset`` of the window (None: a random one, one for the minibatch), then stepped one
     step at a time with the network's own last predicted u as the input u_t (not detached)."""

@@ -167,18 +167,15 @@ def test_probe_and_train_options_give_clear_errors(tmp_path):
     result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--ensemble", "0")
     assert result.returncode == 2, result
     assert "--ensemble 0 must be at least 1" in result.stderr and "Traceback" not in result.stderr
-    result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--command-hold", "1.5")
-    assert result.returncode == 2, result
-    assert "--command-hold 1.5 is not within [0, 1]" in result.stderr and "Traceback" not in result.stderr
-    result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--free-run", "-0.1")
-    assert result.returncode == 2, result
-    assert "--free-run -0.1 is not within [0, 1]" in result.stderr and "Traceback" not in result.stderr
-    result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--free-run-start", "2")
-    assert result.returncode == 2, result
-    assert "--free-run-start 2.0 is not within [0, 1]" in result.stderr and "Traceback" not in result.stderr
-    result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--state-loss-weight", "nan")
-    assert result.returncode == 2, result
-    assert "--state-loss-weight nan must be a finite number >= 0" in result.stderr and "Traceback" not in result.stderr
+    for option, value, message in (
+        ("--command-hold", "1.5", "--command-hold 1.5 is not within [0, 1]"),
+        ("--free-run", "-0.1", "--free-run -0.1 is not within [0, 1]"),
+        ("--free-run-start", "2", "--free-run-start 2.0 is not within [0, 1]"),
+        ("--state-loss-weight", "nan", "--state-loss-weight nan must be a finite number >= 0"),
+    ):
+        result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), option, value)
+        assert result.returncode == 2, result
+        assert message in result.stderr and "Traceback" not in result.stderr
     result = _Run("probe", "--policy", missing, "--data", str(tmp_path), "--stalls", "--aim")
     assert result.returncode == 2, result
     assert "--stalls and --aim are two probes" in result.stderr and "Traceback" not in result.stderr
