@@ -38,6 +38,17 @@ about one, which suits SNOPT's initial quasi-Newton Hessian. An iteration-limite
 solve still yields a posture within the limits that is better than the warm
 start; it is used, and ``status`` says so.
 
+**Keep-out.** The hands must not enter the trunk: the HFPG tracks its targets closely,
+and a target inside the body (an operator pulling a cloth toward the chest) drove the
+hand into the chest with up to 1.8 kN, which pushed the robot back on sliding feet
+until it fell (cloth_wide seed 3, docs/teleop.md). So the IK also keeps each hand's
+capsule ``keep_out_margin`` away from the trunk's (the OPG's DefaultLinkCapsules:
+chest, belly, pelvis; the OPG keeps ``link_distance_margin`` between the same pairs):
+Drake's MinimumDistanceLowerBoundConstraint over collision capsules registered on the
+private plant's SceneGraph (nothing else is registered there). A target inside the
+keep-out then gives the closest posture outside it. The thighs are not among them:
+the private plant's legs are welded at zero, not at the OPG's leg posture.
+
 The HFPG has no pause of its own: while control is paused the
 TargetPoseGenerator holds its targets, so the command holds too.
 
@@ -55,12 +66,14 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.common.eigen_geometry import Quaternion
 from pydrake.common.value import AbstractValue
+from pydrake.geometry import Capsule as CapsuleShape
+from pydrake.geometry import CollisionFilterDeclaration, GeometrySet, SceneGraph
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.inverse_kinematics import InverseKinematics
-from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.plant import CoulombFriction, MultibodyPlant
 from pydrake.multibody.tree import FixedOffsetFrame, JointActuatorIndex
 from pydrake.solvers import SnoptSolver, SolutionResult, SolverOptions
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from wbil.models.jaxon import (
     END_EFFECTOR_FRAMES,
     HAND_JOINT_NAMES,
@@ -72,6 +85,8 @@ from wbil.models.jaxon import (
     RobotJoints,
 )
 from wbil.systems.messages import EndEffectorTargets, PoseSolution
+from wbil.systems.opt_pose_generator import DefaultLinkCapsules
+from wbil.systems.pose_tasks import Capsule
 
 # The HFPG's joints: trunk (chest and head) and both arms.
 UPPER_BODY_PREFIXES = ("CHEST", "HEAD", "RARM", "LARM")
@@ -121,18 +136,36 @@ class HighFreqPoseGeneratorParams:
     # before, answered the base's sway and shook the robot off its feet at 30 Hz; the
     # balance controller's has no sway and no sensor noise.)
     arms_pelvis: str = "balance"
+    # Keep-out (module doc): the least distance (m) between each hand's capsule and
+    # the trunk's capsules ``keep_out_links`` (names of ``keep_out_capsules``; the OPG's
+    # DefaultLinkCapsules), below the OPG's link_distance_margin (0.03) so that the
+    # OPG's posture keeps it; the constraint acts from ``keep_out_influence`` (m)
+    # beyond it. An empty ``keep_out_links`` turns it off.
+    keep_out_margin: float = 0.02
+    keep_out_influence: float = 0.05
+    keep_out_links: tuple[str, ...] = ("chest", "belly", "pelvis")
+    keep_out_capsules: dict[str, Capsule] | None = None
     # SNOPT settings (measured with diagrams/bench_hfpg.py).
     major_optimality_tolerance: float = 1e-3
     major_iterations_limit: int = 60
 
 
-def MakeUpperBodyPlant() -> tuple[MultibodyPlant, object]:
+def MakeUpperBodyPlant(capsules: dict[str, Capsule] | None = None, keep_out_links=()):
     """The HFPG's private plant: the robot with its pelvis welded to the world, and its
     legs and fingers welded (at zero), leaving the 21 upper-body joints. The world
     frame of this plant is the pelvis frame P. ``TARGET_FRAMES`` are frames fixed in P
-    whose poses (context parameters) carry the IK targets."""
-    plant = MultibodyPlant(0.0)
+    whose poses (context parameters) carry the IK targets.
+
+    Returns (diagram, plant, model): the plant sits in a diagram with a SceneGraph on
+    which the only collision geometries are the hands' capsules and those of
+    ``keep_out_links`` (names in ``capsules``), filtered so that only hand-vs-link
+    pairs count (the keep-out, module doc)."""
+    builder = DiagramBuilder()
+    plant = builder.AddSystem(MultibodyPlant(0.0))
+    scene_graph = builder.AddSystem(SceneGraph())
+    # Parsed before the plant is a geometry source: the SDF's own shapes stay out.
     model = AddJaxon(plant)
+    plant.RegisterAsSourceForSceneGraph(scene_graph)
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(PELVIS_BODY, model), RigidTransform())
     # Actuators go first: a joint cannot be removed while an actuator drives it.
     for index in range(plant.num_actuators()):
@@ -146,8 +179,41 @@ def MakeUpperBodyPlant() -> tuple[MultibodyPlant, object]:
         plant.WeldFrames(parent, child, RigidTransform())
     for name in TARGET_FRAMES:
         plant.AddFrame(FixedOffsetFrame(name, plant.world_frame(), RigidTransform()))
+    hands, links = [], []
+    if keep_out_links:
+        capsules = capsules or {}
+        missing = [name for name in (*_HANDS, *keep_out_links) if name not in capsules]
+        if missing:
+            raise ValueError(f"no keep-out capsule named {missing} (have: {sorted(capsules)})")
+        for name in (*_HANDS, *keep_out_links):
+            geometry = _RegisterCapsule(plant, model, name, capsules[name])
+            (hands if name in _HANDS else links).append(geometry)
     plant.Finalize()
-    return plant, model
+    builder.Connect(plant.get_geometry_pose_output_port(), scene_graph.get_source_pose_port(plant.get_source_id()))
+    builder.Connect(scene_graph.get_query_output_port(), plant.get_geometry_query_input_port())
+    if keep_out_links:
+        manager = scene_graph.collision_filter_manager()
+        manager.Apply(CollisionFilterDeclaration().ExcludeWithin(GeometrySet(hands)))
+        manager.Apply(CollisionFilterDeclaration().ExcludeWithin(GeometrySet(links)))
+        manager.Apply(CollisionFilterDeclaration().AllowBetween(GeometrySet(hands), GeometrySet(links)))
+    return builder.Build(), plant, model
+
+
+def _RegisterCapsule(plant: MultibodyPlant, model, name: str, capsule: Capsule):
+    """A collision Capsule on ``capsule.body`` between its end points (Drake's capsule
+    lies along its z axis about its centre)."""
+    p0, p1 = np.asarray(capsule.p0, dtype=float), np.asarray(capsule.p1, dtype=float)
+    axis = p1 - p0
+    length = float(np.linalg.norm(axis))
+    if length < 1e-9:
+        R = RotationMatrix()
+    else:
+        z = axis / length
+        R = RotationMatrix.MakeFromOneVector(z, 2)
+    X_BG = RigidTransform(R, 0.5 * (p0 + p1))
+    body = plant.GetBodyByName(capsule.body, model)
+    shape = CapsuleShape(capsule.radius, length)
+    return plant.RegisterCollisionGeometry(body, X_BG, shape, f"keep_out_{name}", CoulombFriction())
 
 
 @dataclass
@@ -258,7 +324,10 @@ class HighFreqPoseGenerator(LeafSystem):
             raise ValueError(f"q_initial must have {n} joint angles, got shape {q_initial.shape}")
 
         # The private upper-body plant and the maps between its q and wbil's order.
-        self._plant, self._model = MakeUpperBodyPlant()
+        links = tuple(self._params.keep_out_links)
+        capsules = (self._params.keep_out_capsules or DefaultLinkCapsules()) if links else None
+        self._diagram, self._plant, self._model = MakeUpperBodyPlant(capsules, links)
+        self._diagram_context = self._diagram.CreateDefaultContext()
         self._fk_context = self._plant.CreateDefaultContext()
         self._upper = np.array([JOINT_NAMES.index(name) for name in UPPER_BODY_JOINT_NAMES])
         self._upper_q = np.array(
@@ -387,13 +456,16 @@ class HighFreqPoseGenerator(LeafSystem):
         target frames whose poses are parameters of the IK's context, so a new target is
         a parameter change rather than a new program."""
         p = self._params
-        self._ik = InverseKinematics(self._plant, with_joint_limits=True)
+        ik_context = self._plant.GetMyMutableContextFromRoot(self._diagram_context)
+        self._ik = InverseKinematics(self._plant, ik_context, with_joint_limits=True)
         for hand, target in zip(self._hand_frames, self._target_frames[:2], strict=True):
             self._ik.AddPositionCost(target, np.zeros(3), hand, np.zeros(3), p.hand_position_weight * np.eye(3))
             self._ik.AddOrientationCost(target, RotationMatrix(), hand, RotationMatrix(), p.hand_orientation_weight)
         self._ik.AddOrientationCost(
             self._target_frames[2], RotationMatrix(), self._head_frame, RotationMatrix(), p.head_orientation_weight
         )
+        if p.keep_out_links:
+            self._ik.AddMinimumDistanceLowerBoundConstraint(p.keep_out_margin, p.keep_out_influence)
         n = self._plant.num_positions()
         self._posture_cost = self._ik.get_mutable_prog().AddQuadraticErrorCost(
             np.diag(self._posture_weights), np.zeros(n), self._ik.q()

@@ -16,6 +16,8 @@ from wbil.systems.high_freq_pose_generator import (
     HighFreqPoseGeneratorParams,
 )
 from wbil.systems.messages import EndEffectorTargets, PoseSolution
+from wbil.systems.opt_pose_generator import DefaultLinkCapsules
+from wbil.systems.pose_tasks import ClosestPointsOnSegments
 
 HANDS = ("right_hand", "left_hand")
 LEG_AND_BASE = [i for i, name in enumerate(JOINT_NAMES) if "LEG" in name]
@@ -231,6 +233,44 @@ def test_unreachable_target_gives_the_closest_posture():
     assert after[1] < 0.005
 
 
+def _CapsuleDistance(q_joints, a, b):
+    """Distance (m) between two of the OPG's link capsules, on the full robot's kinematics."""
+    ROBOT.Poses(q_joints, X_WPELVIS)
+    segments = []
+    for name in (a, b):
+        capsule = DefaultLinkCapsules()[name]
+        X = ROBOT.plant.GetBodyByName(capsule.body).EvalPoseInWorld(ROBOT.context)
+        segments.append((X @ np.asarray(capsule.p0), X @ np.asarray(capsule.p1), capsule.radius))
+    (p0, p1, ra), (q0, q1, rb) = segments
+    c0, c1 = ClosestPointsOnSegments(p0, p1, q0, q1)
+    return float(np.linalg.norm(c0 - c1)) - ra - rb
+
+
+@pytest.mark.parametrize("keep_out", [True, False])
+def test_a_target_inside_the_chest_keeps_the_hand_out(keep_out):
+    """A hand target 10 cm in front of the chest's axis (a cloth pulled to the chest,
+    cloth_wide seed 3) gives a posture with the hand's capsule at least the keep-out
+    margin from the chest's; without the keep-out the hand goes into the chest."""
+    params = HighFreqPoseGeneratorParams() if keep_out else HighFreqPoseGeneratorParams(keep_out_links=())
+    h = _Harness(params)
+    h.opg = _Opg()
+    targets = _TargetsFrom(_Reset())
+    ROBOT.Poses(_Reset(), X_WPELVIS)
+    p_WChest = ROBOT.plant.GetBodyByName("CHEST_LINK2").EvalPoseInWorld(ROBOT.context).translation()
+    inside = p_WChest + X_WPELVIS.rotation() @ np.array([0.10, -0.10, -0.09])
+    targets.X_W["right_hand"] = RigidTransform(targets.X_W["right_hand"].rotation(), inside)
+    h.targets = targets
+    q = h.Tick(3)
+    assert not h.Status().held, h.Status().status
+    distance = min(_CapsuleDistance(q, "right_hand", link) for link in ("chest", "belly", "pelvis"))
+    if keep_out:
+        assert distance > params.keep_out_margin - 0.002
+        # It still comes as near as the keep-out lets it: within 2 cm of its edge.
+        assert _CapsuleDistance(q, "right_hand", "chest") < params.keep_out_margin + 0.02
+    else:
+        assert distance < 0.0
+
+
 @pytest.mark.parametrize("bad", ["nan_target", "missing_target", "nan_opg"])
 def test_non_finite_input_holds_the_last_good_command(bad):
     h = _Harness()
@@ -436,6 +476,11 @@ def test_arms_pelvis_opg_ignores_the_reference():
     h.dut.GetInputPort("pelvis_reference").FixValue(h.context, _PelvisVector(X_BALANCE))
     position, _ = _HandErrors(h.Tick(2), X_WPELVIS, h.targets)
     assert position.max() < 0.005, position
+
+
+def test_an_unknown_keep_out_link_is_refused():
+    with pytest.raises(ValueError, match="keep-out capsule"):
+        HighFreqPoseGenerator(HighFreqPoseGeneratorParams(keep_out_links=("chest", "spleen")))
 
 
 def test_an_unknown_arms_pelvis_is_refused():
