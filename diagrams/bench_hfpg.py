@@ -10,7 +10,8 @@ held, pelvis kept upright over the feet, hands to the targets, posture near the
 reset pose) at 10 Hz, each solution published one OPG period after the targets
 it was solved for. The stand-in runs before the timing starts; only the HFPG's
 own ``status.solve_ms`` (IK set-up and SNOPT solve) is measured, with the HFPG
-run as a system through its periodic update.
+run as a system through its periodic update. ``--no-keep-out`` runs the same stream
+with the arms' keep-out off (its cost: the distance query in every SNOPT evaluation).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from pydrake.multibody.inverse_kinematics import InverseKinematics
 from pydrake.solvers import SnoptSolver, SolverOptions
 from pydrake.systems.analysis import Simulator
 from wbil.models.jaxon import END_EFFECTOR_FRAMES, PELVIS_BODY, MakeControllerPlant, RobotJoints
-from wbil.systems.high_freq_pose_generator import HEAD_BODY, HighFreqPoseGenerator
+from wbil.systems.high_freq_pose_generator import HEAD_BODY, HighFreqPoseGenerator, HighFreqPoseGeneratorParams
 from wbil.systems.messages import END_EFFECTORS, EndEffectorTargets, PoseSolution
 
 HFPG_RATE = 30.0
@@ -106,8 +107,9 @@ def HandTargetStream(start: dict[str, RigidTransform], R_WHead: RotationMatrix, 
     return stream
 
 
-def BenchHighFreqPoseGenerator(count: int = 90) -> dict:
-    """HFPG solve times (p50 / p95, ms) and hand errors on the module doc's stream."""
+def BenchHighFreqPoseGenerator(count: int = 90, params: HighFreqPoseGeneratorParams | None = None) -> dict:
+    """HFPG solve times (p50 / p95, ms) and hand errors on the module doc's stream
+    (``params``: the HFPG's, default its defaults)."""
     opg = _OpgStandIn()
     stream = HandTargetStream(opg.start, opg.R_WHead, count)
     per_opg = int(round(HFPG_RATE / OPG_RATE))
@@ -117,7 +119,7 @@ def BenchHighFreqPoseGenerator(count: int = 90) -> dict:
     initial = PoseSolution(q=opg.joints.JointPositions(opg.q_reset), X_WPelvis=RigidTransform([0, 0, 1.0185]))
     initial.success = True
 
-    dut = HighFreqPoseGenerator()
+    dut = HighFreqPoseGenerator(params)
     context = dut.CreateDefaultContext()
     simulator = Simulator(dut, context)
     targets_port, opg_port = dut.GetInputPort("targets"), dut.GetInputPort("opg_solution")
@@ -160,4 +162,13 @@ def BenchHighFreqPoseGenerator(count: int = 90) -> dict:
 
 
 if __name__ == "__main__":
-    print(json.dumps(BenchHighFreqPoseGenerator(), indent=2))
+    import sys
+
+    # --no-keep-out: the same stream without the arms' keep-out, for comparison.
+    off = "--no-keep-out" in sys.argv[1:]
+    print(
+        json.dumps(
+            BenchHighFreqPoseGenerator(params=HighFreqPoseGeneratorParams(keep_out_arm_bodies=()) if off else None),
+            indent=2,
+        )
+    )

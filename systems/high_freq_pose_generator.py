@@ -38,16 +38,18 @@ about one, which suits SNOPT's initial quasi-Newton Hessian. An iteration-limite
 solve still yields a posture within the limits that is better than the warm
 start; it is used, and ``status`` says so.
 
-**Keep-out.** The hands must not enter the trunk: the HFPG tracks its targets closely,
+**Keep-out.** The arms must not enter the trunk: the HFPG tracks its targets closely,
 and a target inside the body (an operator pulling a cloth toward the chest) drove the
-hand into the chest with up to 1.8 kN, which pushed the robot back on sliding feet
-until it fell (cloth_wide seed 3, docs/teleop.md). So the IK also keeps each hand's
-capsule ``keep_out_margin`` away from the trunk's (the OPG's DefaultLinkCapsules:
-chest, belly, pelvis; the OPG keeps ``link_distance_margin`` between the same pairs):
-Drake's MinimumDistanceLowerBoundConstraint over collision capsules registered on the
-private plant's SceneGraph (nothing else is registered there). A target inside the
-keep-out then gives the closest posture outside it. The thighs are not among them:
-the private plant's legs are welded at zero, not at the OPG's leg posture.
+hand and wrist into the chest with up to 2 kN, which pushed the robot back on sliding
+feet until it fell (cloth_wide seeds 3 and 32, docs/teleop.md). So the IK also keeps
+the forearm, wrist and hand ``keep_out_margin`` away from the trunk: Drake's
+MinimumDistanceLowerBoundConstraint over the private plant's SceneGraph, on which only
+the pairs ``keep_out_arm_bodies`` x ``keep_out_trunk_bodies`` count. Their shapes are
+the robot model's own collision shapes (what the simulation collides), plus a capsule
+around each palm and its fingers (the OPG's hand capsule; the private plant's fingers
+are welded open). A target inside the keep-out then gives the closest posture outside
+it. The thighs are not among them: the private plant's legs are welded at zero, not at
+the OPG's leg posture.
 
 The HFPG has no pause of its own: while control is paused the
 TargetPoseGenerator holds its targets, so the command holds too.
@@ -76,6 +78,7 @@ from pydrake.solvers import SnoptSolver, SolutionResult, SolverOptions
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from wbil.models.jaxon import (
     END_EFFECTOR_FRAMES,
+    HAND_BODIES,
     HAND_JOINT_NAMES,
     JOINT_NAMES,
     PELVIS_BODY,
@@ -136,36 +139,39 @@ class HighFreqPoseGeneratorParams:
     # before, answered the base's sway and shook the robot off its feet at 30 Hz; the
     # balance controller's has no sway and no sensor noise.)
     arms_pelvis: str = "balance"
-    # Keep-out (module doc): the least distance (m) between each hand's capsule and
-    # the trunk's capsules ``keep_out_links`` (names of ``keep_out_capsules``; the OPG's
-    # DefaultLinkCapsules), below the OPG's link_distance_margin (0.03) so that the
-    # OPG's posture keeps it; the constraint acts from ``keep_out_influence`` (m)
-    # beyond it. An empty ``keep_out_links`` turns it off.
+    # Keep-out (module doc): the least distance (m) between the arm bodies' collision
+    # shapes and the trunk bodies', acting from ``keep_out_influence`` (m) beyond it.
+    # Empty body lists turn it off.
     keep_out_margin: float = 0.02
     keep_out_influence: float = 0.05
-    keep_out_links: tuple[str, ...] = ("chest", "belly", "pelvis")
-    keep_out_capsules: dict[str, Capsule] | None = None
+    keep_out_arm_bodies: tuple[str, ...] = (
+        "RARM_LINK5",
+        "RARM_LINK7",
+        "RARM_HAND",
+        "LARM_LINK5",
+        "LARM_LINK7",
+        "LARM_HAND",
+    )
+    keep_out_trunk_bodies: tuple[str, ...] = ("CHEST_LINK2", "CHEST_LINK1", "WAIST")
     # SNOPT settings (measured with diagrams/bench_hfpg.py).
     major_optimality_tolerance: float = 1e-3
     major_iterations_limit: int = 60
 
 
-def MakeUpperBodyPlant(capsules: dict[str, Capsule] | None = None, keep_out_links=()):
+def MakeUpperBodyPlant(arm_bodies=(), trunk_bodies=()):
     """The HFPG's private plant: the robot with its pelvis welded to the world, and its
     legs and fingers welded (at zero), leaving the 21 upper-body joints. The world
     frame of this plant is the pelvis frame P. ``TARGET_FRAMES`` are frames fixed in P
     whose poses (context parameters) carry the IK targets.
 
-    Returns (diagram, plant, model): the plant sits in a diagram with a SceneGraph on
-    which the only collision geometries are the hands' capsules and those of
-    ``keep_out_links`` (names in ``capsules``), filtered so that only hand-vs-link
-    pairs count (the keep-out, module doc)."""
+    Returns (diagram, plant, model): the plant sits in a diagram with a SceneGraph
+    whose collision pairs are only ``arm_bodies`` x ``trunk_bodies`` (the keep-out,
+    module doc), each hand body in ``arm_bodies`` with the OPG's hand capsule added."""
     builder = DiagramBuilder()
     plant = builder.AddSystem(MultibodyPlant(0.0))
     scene_graph = builder.AddSystem(SceneGraph())
-    # Parsed before the plant is a geometry source: the SDF's own shapes stay out.
-    model = AddJaxon(plant)
     plant.RegisterAsSourceForSceneGraph(scene_graph)
+    model = AddJaxon(plant)
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(PELVIS_BODY, model), RigidTransform())
     # Actuators go first: a joint cannot be removed while an actuator drives it.
     for index in range(plant.num_actuators()):
@@ -179,41 +185,39 @@ def MakeUpperBodyPlant(capsules: dict[str, Capsule] | None = None, keep_out_link
         plant.WeldFrames(parent, child, RigidTransform())
     for name in TARGET_FRAMES:
         plant.AddFrame(FixedOffsetFrame(name, plant.world_frame(), RigidTransform()))
-    hands, links = [], []
-    if keep_out_links:
-        capsules = capsules or {}
-        missing = [name for name in (*_HANDS, *keep_out_links) if name not in capsules]
-        if missing:
-            raise ValueError(f"no keep-out capsule named {missing} (have: {sorted(capsules)})")
-        for name in (*_HANDS, *keep_out_links):
-            geometry = _RegisterCapsule(plant, model, name, capsules[name])
-            (hands if name in _HANDS else links).append(geometry)
+    bodies = {}
+    for name in (*arm_bodies, *trunk_bodies):
+        if not plant.HasBodyNamed(name, model):
+            raise ValueError(f"keep-out body {name!r} is not a body of the robot model")
+        bodies[name] = plant.GetBodyByName(name, model)
+    hand_capsules = {capsule.body: capsule for capsule in DefaultLinkCapsules().values()}
+    for name in arm_bodies:
+        if name in HAND_BODIES.values():
+            _RegisterCapsule(plant, bodies[name], hand_capsules[name])
     plant.Finalize()
     builder.Connect(plant.get_geometry_pose_output_port(), scene_graph.get_source_pose_port(plant.get_source_id()))
     builder.Connect(scene_graph.get_query_output_port(), plant.get_geometry_query_input_port())
-    if keep_out_links:
-        manager = scene_graph.collision_filter_manager()
-        manager.Apply(CollisionFilterDeclaration().ExcludeWithin(GeometrySet(hands)))
-        manager.Apply(CollisionFilterDeclaration().ExcludeWithin(GeometrySet(links)))
-        manager.Apply(CollisionFilterDeclaration().AllowBetween(GeometrySet(hands), GeometrySet(links)))
+    everything = GeometrySet(
+        [g for index in plant.GetBodyIndices(model) for g in plant.GetCollisionGeometriesForBody(plant.get_body(index))]
+    )
+    manager = scene_graph.collision_filter_manager()
+    manager.Apply(CollisionFilterDeclaration().ExcludeWithin(everything))
+    arms = [g for name in arm_bodies for g in plant.GetCollisionGeometriesForBody(bodies[name])]
+    trunk = [g for name in trunk_bodies for g in plant.GetCollisionGeometriesForBody(bodies[name])]
+    if arms and trunk:
+        manager.Apply(CollisionFilterDeclaration().AllowBetween(GeometrySet(arms), GeometrySet(trunk)))
     return builder.Build(), plant, model
 
 
-def _RegisterCapsule(plant: MultibodyPlant, model, name: str, capsule: Capsule):
-    """A collision Capsule on ``capsule.body`` between its end points (Drake's capsule
+def _RegisterCapsule(plant: MultibodyPlant, body, capsule: Capsule):
+    """A collision Capsule on ``body`` between ``capsule``'s end points (Drake's capsule
     lies along its z axis about its centre)."""
     p0, p1 = np.asarray(capsule.p0, dtype=float), np.asarray(capsule.p1, dtype=float)
-    axis = p1 - p0
-    length = float(np.linalg.norm(axis))
-    if length < 1e-9:
-        R = RotationMatrix()
-    else:
-        z = axis / length
-        R = RotationMatrix.MakeFromOneVector(z, 2)
+    length = float(np.linalg.norm(p1 - p0))
+    R = RotationMatrix.MakeFromOneVector((p1 - p0) / length, 2) if length > 1e-9 else RotationMatrix()
     X_BG = RigidTransform(R, 0.5 * (p0 + p1))
-    body = plant.GetBodyByName(capsule.body, model)
     shape = CapsuleShape(capsule.radius, length)
-    return plant.RegisterCollisionGeometry(body, X_BG, shape, f"keep_out_{name}", CoulombFriction())
+    return plant.RegisterCollisionGeometry(body, X_BG, shape, f"keep_out_{body.name()}", CoulombFriction())
 
 
 @dataclass
@@ -324,9 +328,9 @@ class HighFreqPoseGenerator(LeafSystem):
             raise ValueError(f"q_initial must have {n} joint angles, got shape {q_initial.shape}")
 
         # The private upper-body plant and the maps between its q and wbil's order.
-        links = tuple(self._params.keep_out_links)
-        capsules = (self._params.keep_out_capsules or DefaultLinkCapsules()) if links else None
-        self._diagram, self._plant, self._model = MakeUpperBodyPlant(capsules, links)
+        self._diagram, self._plant, self._model = MakeUpperBodyPlant(
+            self._params.keep_out_arm_bodies, self._params.keep_out_trunk_bodies
+        )
         self._diagram_context = self._diagram.CreateDefaultContext()
         self._fk_context = self._plant.CreateDefaultContext()
         self._upper = np.array([JOINT_NAMES.index(name) for name in UPPER_BODY_JOINT_NAMES])
@@ -464,7 +468,7 @@ class HighFreqPoseGenerator(LeafSystem):
         self._ik.AddOrientationCost(
             self._target_frames[2], RotationMatrix(), self._head_frame, RotationMatrix(), p.head_orientation_weight
         )
-        if p.keep_out_links:
+        if p.keep_out_arm_bodies and p.keep_out_trunk_bodies:
             self._ik.AddMinimumDistanceLowerBoundConstraint(p.keep_out_margin, p.keep_out_influence)
         n = self._plant.num_positions()
         self._posture_cost = self._ik.get_mutable_prog().AddQuadraticErrorCost(

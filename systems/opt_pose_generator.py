@@ -102,7 +102,8 @@ HAND_WRENCH_SLICES = {"right_hand": slice(0, 6), "left_hand": slice(6, 12)}
 
 def DefaultLinkCapsules() -> dict[str, Capsule]:
     """Capsules (body frame, m) approximating the SDF's collision shapes; the hand gets
-    one around palm and fingers (the SDF gives the hand body no collision shape)."""
+    one around palm and fingers (the SDF's hand box, 0.05 x 0.09 x 0.10 m, holds the
+    palm only)."""
     return {
         "right_hand": Capsule(body="RARM_HAND", p0=[0.0, 0.0, -0.03], p1=[0.0, 0.0, -0.12], radius=0.055),
         "left_hand": Capsule(body="LARM_HAND", p0=[0.0, 0.0, -0.03], p1=[0.0, 0.0, -0.12], radius=0.055),

@@ -1,11 +1,14 @@
 import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
 from wbil.models.jaxon import (
     END_EFFECTOR_FRAMES,
     HAND_JOINT_NAMES,
     JOINT_NAMES,
+    AddJaxon,
     MakeControllerPlant,
     ResetPosture,
     RobotJoints,
@@ -16,8 +19,6 @@ from wbil.systems.high_freq_pose_generator import (
     HighFreqPoseGeneratorParams,
 )
 from wbil.systems.messages import EndEffectorTargets, PoseSolution
-from wbil.systems.opt_pose_generator import DefaultLinkCapsules
-from wbil.systems.pose_tasks import ClosestPointsOnSegments
 
 HANDS = ("right_hand", "left_hand")
 LEG_AND_BASE = [i for i, name in enumerate(JOINT_NAMES) if "LEG" in name]
@@ -233,25 +234,45 @@ def test_unreachable_target_gives_the_closest_posture():
     assert after[1] < 0.005
 
 
-def _CapsuleDistance(q_joints, a, b):
-    """Distance (m) between two of the OPG's link capsules, on the full robot's kinematics."""
-    ROBOT.Poses(q_joints, X_WPELVIS)
-    segments = []
-    for name in (a, b):
-        capsule = DefaultLinkCapsules()[name]
-        X = ROBOT.plant.GetBodyByName(capsule.body).EvalPoseInWorld(ROBOT.context)
-        segments.append((X @ np.asarray(capsule.p0), X @ np.asarray(capsule.p1), capsule.radius))
-    (p0, p1, ra), (q0, q1, rb) = segments
-    c0, c1 = ClosestPointsOnSegments(p0, p1, q0, q1)
-    return float(np.linalg.norm(c0 - c1)) - ra - rb
+class _Collisions:
+    """Signed distances between the full robot's own collision shapes (a plant with a
+    SceneGraph, independent of the HFPG's private plant)."""
+
+    def __init__(self):
+        builder = DiagramBuilder()
+        self.plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+        model = AddJaxon(self.plant)
+        self.plant.Finalize()
+        self.joints = RobotJoints(self.plant, model)
+        self.diagram = builder.Build()
+        self.context = self.diagram.CreateDefaultContext()
+        self.plant_context = self.plant.GetMyMutableContextFromRoot(self.context)
+
+    def Distance(self, q_joints, arm_bodies, trunk_bodies):
+        q = self.joints.SetJointPositions(self.joints.ResetPositions(X_WPelvis=X_WPELVIS), q_joints)
+        self.plant.SetPositions(self.plant_context, q)
+        query = self.plant.get_geometry_query_input_port().Eval(self.plant_context)
+        ids = [
+            [g for name in names for g in self.plant.GetCollisionGeometriesForBody(self.plant.GetBodyByName(name))]
+            for names in (arm_bodies, trunk_bodies)
+        ]
+        return min(query.ComputeSignedDistancePairClosestPoints(a, b).distance for a in ids[0] for b in ids[1])
+
+
+COLLISIONS = _Collisions()
+RIGHT_ARM = ("RARM_LINK5", "RARM_LINK7", "RARM_HAND")
+TRUNK = ("CHEST_LINK2", "CHEST_LINK1", "WAIST")
 
 
 @pytest.mark.parametrize("keep_out", [True, False])
-def test_a_target_inside_the_chest_keeps_the_hand_out(keep_out):
-    """A hand target 10 cm in front of the chest's axis (a cloth pulled to the chest,
-    cloth_wide seed 3) gives a posture with the hand's capsule at least the keep-out
-    margin from the chest's; without the keep-out the hand goes into the chest."""
-    params = HighFreqPoseGeneratorParams() if keep_out else HighFreqPoseGeneratorParams(keep_out_links=())
+def test_a_target_inside_the_chest_keeps_the_arm_out(keep_out):
+    """A hand target 10 cm in front of the chest's centre (a cloth pulled to the chest,
+    cloth_wide seed 3) gives a posture whose forearm, wrist and palm stay the keep-out
+    margin off the trunk's collision shapes; without the keep-out the hand goes into
+    the chest."""
+    params = HighFreqPoseGeneratorParams()
+    if not keep_out:
+        params = HighFreqPoseGeneratorParams(keep_out_arm_bodies=())
     h = _Harness(params)
     h.opg = _Opg()
     targets = _TargetsFrom(_Reset())
@@ -260,13 +281,12 @@ def test_a_target_inside_the_chest_keeps_the_hand_out(keep_out):
     inside = p_WChest + X_WPELVIS.rotation() @ np.array([0.10, -0.10, -0.09])
     targets.X_W["right_hand"] = RigidTransform(targets.X_W["right_hand"].rotation(), inside)
     h.targets = targets
+    assert COLLISIONS.Distance(_Reset(), RIGHT_ARM, TRUNK) > 0.05
     q = h.Tick(3)
     assert not h.Status().held, h.Status().status
-    distance = min(_CapsuleDistance(q, "right_hand", link) for link in ("chest", "belly", "pelvis"))
+    distance = COLLISIONS.Distance(q, RIGHT_ARM, TRUNK)
     if keep_out:
-        assert distance > params.keep_out_margin - 0.002
-        # It still comes as near as the keep-out lets it: within 2 cm of its edge.
-        assert _CapsuleDistance(q, "right_hand", "chest") < params.keep_out_margin + 0.02
+        assert params.keep_out_margin - 0.002 < distance < params.keep_out_margin + 0.02
     else:
         assert distance < 0.0
 
@@ -478,9 +498,9 @@ def test_arms_pelvis_opg_ignores_the_reference():
     assert position.max() < 0.005, position
 
 
-def test_an_unknown_keep_out_link_is_refused():
-    with pytest.raises(ValueError, match="keep-out capsule"):
-        HighFreqPoseGenerator(HighFreqPoseGeneratorParams(keep_out_links=("chest", "spleen")))
+def test_an_unknown_keep_out_body_is_refused():
+    with pytest.raises(ValueError, match="keep-out body 'SPLEEN'"):
+        HighFreqPoseGenerator(HighFreqPoseGeneratorParams(keep_out_trunk_bodies=("CHEST_LINK2", "SPLEEN")))
 
 
 def test_an_unknown_arms_pelvis_is_refused():
