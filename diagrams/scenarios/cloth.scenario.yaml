@@ -22,10 +22,10 @@ task: cloth
 # the hand pulled a snagged cloth with up to 950 N (seed 1), the balance controller
 # leaned back against it to its 12 cm limit, and when the cloth slipped free the robot
 # fell backward (seeds 1 and 3 of 0-5).
-# The pelvis kept near upright, as the trash can's (the OPG's default weight, 1/rad, let
-# torque minimization pitch it back 0.97 rad while the hand carried the cloth up and
-# aside; cloth_wide seed 32 fell; docs/teleop.md "The HFPG's keep-out").
-controller: {hfpg_arms_pelvis: opg, opg_root_orientation_weight: 20.0}
+# The OPG's root orientation weight stays the default here: cloth_wide's 20 (its seed 32
+# fell without it) cost seed 8 of 0-19 its grasp, 18 / 20 (docs/teleop.md "The HFPG's
+# keep-out").
+controller: {hfpg_arms_pelvis: opg}
 # An autonomous run (wbil eval) lasts as long as the slowest of the recorded
 # demonstrations (seeds 0-24: 18.9-24.5 s) and a little more.
 teleop: {autonomy_duration_s: 26.0}

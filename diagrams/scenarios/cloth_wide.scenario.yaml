@@ -26,7 +26,8 @@ task: cloth
 # fell backward (seeds 1 and 3 of 0-5).
 # The pelvis kept near upright, as the trash can's (the OPG's default weight, 1/rad, let
 # torque minimization pitch it back 0.97 rad while the hand carried the cloth up and
-# aside; cloth_wide seed 32 fell; docs/teleop.md "The HFPG's keep-out").
+# aside from a near table, and seed 32 fell; docs/teleop.md "The HFPG's keep-out"). The
+# cloth scenario keeps the default: there 20 cost seed 8 its grasp.
 controller: {hfpg_arms_pelvis: opg, opg_root_orientation_weight: 20.0}
 # An autonomous run (wbil eval) lasts as long as the slowest of the recorded
 # demonstrations (seeds 0-24: 18.9-24.5 s) and a little more.
