@@ -332,8 +332,12 @@ def train(
             _Fail(f"--encoder {encoder!r} is not one of {', '.join(ENCODERS)}")
         config.autoencoder.encoder = encoder
     # The shares (0..1) of the training windows: each option sets the TrainConfig field of its name.
-    shares = {"state_hold": state_hold, "command_hold": command_hold, "free_run": free_run}
-    shares["free_run_start"] = free_run_start
+    shares = {
+        "state_hold": state_hold,
+        "command_hold": command_hold,
+        "free_run": free_run,
+        "free_run_start": free_run_start,
+    }
     for name, share in shares.items():
         if share is not None:
             if not 0.0 <= share <= 1.0:
