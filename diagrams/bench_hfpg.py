@@ -125,7 +125,7 @@ def BenchHighFreqPoseGenerator(count: int = 90, params: HighFreqPoseGeneratorPar
     targets_port, opg_port = dut.GetInputPort("targets"), dut.GetInputPort("opg_solution")
     status_port, q_port = dut.GetOutputPort("status"), dut.GetOutputPort("q_command")
     period = dut.params.period
-    samples, errors, opg_errors, angle_errors, held = [], [], [], [], 0
+    samples, errors, opg_errors, angle_errors, held, keep_out = [], [], [], [], 0, 0
     for k in range(count):
         j = k // per_opg - 1
         opg_solution = opg_solutions[j] if j >= 0 else initial
@@ -138,6 +138,7 @@ def BenchHighFreqPoseGenerator(count: int = 90, params: HighFreqPoseGeneratorPar
         if status.solve_ms > 0.0:  # a tick that ran the IK
             samples.append(status.solve_ms)
         held += int(status.held)
+        keep_out += int("keep-out constraint solved" in status.status)
         X_PW = opg_solution.X_WPelvis.inverse()
         for q, out in ((q_port.Eval(context), errors), (opg_solution.q, opg_errors)):
             for X, hand in zip(dut.HandPoses(q[dut.upper_body_indices]), ("right_hand", "left_hand"), strict=True):
@@ -152,6 +153,8 @@ def BenchHighFreqPoseGenerator(count: int = 90, params: HighFreqPoseGeneratorPar
         "hfpg_solve_ms_max": float(np.max(values)),
         "hfpg_solve_samples": int(values.size),
         "hfpg_held": int(held),
+        # Ticks whose posture without the keep-out entered its margin (a second solve ran).
+        "hfpg_keep_out_solves": int(keep_out),
         "hfpg_hand_error_mm_p50": float(1e3 * np.percentile(errors, 50)),
         "hfpg_hand_error_mm_max": float(1e3 * np.max(errors)),
         "hfpg_hand_angle_error_deg_max": float(np.degrees(np.max(angle_errors))),

@@ -49,7 +49,11 @@ the robot model's own collision shapes (what the simulation collides), plus a ca
 around each palm and its fingers (the OPG's hand capsule; the private plant's fingers
 are welded open). A target inside the keep-out then gives the closest posture outside
 it. The thighs are not among them: the private plant's legs are welded at zero, not at
-the OPG's leg posture.
+the OPG's leg posture. The distance query is the costly part of a solve (it doubled the
+HFPG's solve time), so each tick first solves without it; only when that posture brings
+a pair closer than the margin is the program with the constraint solved, from the same
+warm start. (Where the posture without it keeps every pair at least the margin apart,
+the constraint is satisfied there, so it is also the constrained optimum.)
 
 The HFPG has no pause of its own: while control is paused the
 TargetPoseGenerator holds its targets, so the command holds too.
@@ -237,6 +241,9 @@ class UpperBodySolve:
     # Hand position (m) and orientation (rad) errors at the solution (right, left).
     position_error: np.ndarray
     orientation_error: np.ndarray
+    # The keep-out constraint was in the solve (the program without it gave a posture
+    # inside the margin); False also when the keep-out is off.
+    keep_out_solved: bool = False
 
 
 @dataclass
@@ -431,17 +438,17 @@ class HighFreqPoseGenerator(LeafSystem):
         )
         guess = np.zeros(self._plant.num_positions())
         guess[self._upper_q] = np.clip(q_upper_guess, self._upper_lower, self._upper_upper)
+        keep_out_solved = False
         try:
-            result = self._solver.Solve(self._ik.prog(), guess, self._solver_options)
-            q_solution = np.asarray(result.GetSolution(self._ik.q()))
-            info = int(result.get_solver_details().info)
-            result_name = result.get_solution_result().name
-            converged = bool(result.is_success())
-            # Every SNOPT iterate keeps the joint limits and lowers the cost, so the
-            # last one of an iteration-limited solve is a usable posture.
-            usable = (converged or result.get_solution_result() == SolutionResult.kIterationLimit) and _Finite(
-                q_solution
+            # The program without the keep-out first: where its posture keeps every arm x
+            # trunk pair at least the margin apart, it is also the optimum with the
+            # constraint (which is then satisfied), at about half the cost (module doc).
+            q_solution, info, result_name, converged, usable = self._Solve(
+                self._free_prog if self._keep_out is not None else self._ik.prog(), guess
             )
+            if self._keep_out is not None and not (usable and self._keep_out.evaluator().CheckSatisfied(q_solution)):
+                keep_out_solved = True
+                q_solution, info, result_name, converged, usable = self._Solve(self._ik.prog(), guess)
         except RuntimeError as error:  # Never raise into the simulator.
             q_solution, info, result_name, converged, usable = guess, -1, f"solver error: {error}", False, False
         solve_ms = (time.perf_counter() - start) * 1e3
@@ -452,8 +459,18 @@ class HighFreqPoseGenerator(LeafSystem):
                 position_error[k] = np.linalg.norm(X.translation() - X_PT.translation())
                 orientation_error[k] = (X_PT.rotation().inverse() @ X.rotation()).ToAngleAxis().angle()
         return UpperBodySolve(
-            q_upper, converged, usable, info, result_name, solve_ms, position_error, orientation_error
+            q_upper, converged, usable, info, result_name, solve_ms, position_error, orientation_error, keep_out_solved
         )
+
+    def _Solve(self, prog, guess: np.ndarray) -> tuple[np.ndarray, int, str, bool, bool]:
+        """(q, SNOPT info, result name, converged, usable) of one SNOPT solve of ``prog``."""
+        result = self._solver.Solve(prog, guess, self._solver_options)
+        q_solution = np.asarray(result.GetSolution(self._ik.q()))
+        converged = bool(result.is_success())
+        # Every SNOPT iterate keeps the joint limits and lowers the cost, so the last one
+        # of an iteration-limited solve is a usable posture.
+        usable = (converged or result.get_solution_result() == SolutionResult.kIterationLimit) and _Finite(q_solution)
+        return q_solution, int(result.get_solver_details().info), result.get_solution_result().name, converged, usable
 
     def _BuildIk(self):
         """The IK program, built once: its costs measure the hands and the head against
@@ -468,12 +485,16 @@ class HighFreqPoseGenerator(LeafSystem):
         self._ik.AddOrientationCost(
             self._target_frames[2], RotationMatrix(), self._head_frame, RotationMatrix(), p.head_orientation_weight
         )
-        if p.keep_out_arm_bodies and p.keep_out_trunk_bodies:
-            self._ik.AddMinimumDistanceLowerBoundConstraint(p.keep_out_margin, p.keep_out_influence)
         n = self._plant.num_positions()
         self._posture_cost = self._ik.get_mutable_prog().AddQuadraticErrorCost(
             np.diag(self._posture_weights), np.zeros(n), self._ik.q()
         )
+        # The same program without the keep-out (a clone shares the costs' evaluators, so
+        # the target frames and the posture cost's coefficients are set once for both).
+        self._free_prog = self._ik.prog().Clone()
+        self._keep_out = None
+        if p.keep_out_arm_bodies and p.keep_out_trunk_bodies:
+            self._keep_out = self._ik.AddMinimumDistanceLowerBoundConstraint(p.keep_out_margin, p.keep_out_influence)
 
     # ------------------------------------------------------------------- update
     def _Update(self, context, state):
@@ -599,6 +620,7 @@ class HighFreqPoseGenerator(LeafSystem):
             ("solved" if solve.success else "iteration limit, last iterate used")
             + f" (SNOPT info {solve.info}); hand errors {1e3 * solve.position_error.max():.1f} mm, "
             + f"{np.degrees(solve.orientation_error.max()):.1f} deg"
+            + ("; keep-out constraint solved" if solve.keep_out_solved else "")
             + ("" if fingers_ok else "; finger command not finite, last fingers kept")
         )
         return s

@@ -291,6 +291,39 @@ def test_a_target_inside_the_chest_keeps_the_arm_out(keep_out):
         assert distance < 0.0
 
 
+def test_the_keep_out_is_solved_only_when_the_free_posture_enters_the_margin():
+    """Each solve first drops the keep-out: with the arms far from the trunk its posture
+    is the program's (the same as with the keep-out off) and no constrained solve runs;
+    a target inside the chest runs it, and the posture keeps the margin."""
+    with_keep_out = HighFreqPoseGenerator()
+    without = HighFreqPoseGenerator(HighFreqPoseGeneratorParams(keep_out_arm_bodies=()))
+    q_reset = _Reset()[UPPER]
+    q_other = _OtherPosture()[UPPER]
+    X_PHands = with_keep_out.HandPoses(q_other)
+    R_PHead = RollPitchYaw(0.0, 0.3, 0.1).ToRotationMatrix()
+    far = with_keep_out.SolveUpperBody(X_PHands, R_PHead, q_reset, q_reset)
+    free = without.SolveUpperBody(X_PHands, R_PHead, q_reset, q_reset)
+    assert far.usable and not far.keep_out_solved and not free.keep_out_solved
+    np.testing.assert_allclose(far.q_upper, free.q_upper, atol=1e-9)
+    assert COLLISIONS.Distance(_WithUpper(far.q_upper), RIGHT_ARM, TRUNK) > 0.05
+
+    ROBOT.Poses(_Reset(), RigidTransform())
+    p_PChest = ROBOT.plant.GetBodyByName("CHEST_LINK2").EvalPoseInWorld(ROBOT.context).translation()
+    X_PHands[0] = RigidTransform(X_PHands[0].rotation(), p_PChest + [0.10, -0.10, -0.09])
+    near = with_keep_out.SolveUpperBody(X_PHands, R_PHead, q_reset, q_reset)
+    inside = without.SolveUpperBody(X_PHands, R_PHead, q_reset, q_reset)
+    assert near.usable and near.keep_out_solved
+    margin = HighFreqPoseGeneratorParams().keep_out_margin
+    assert COLLISIONS.Distance(_WithUpper(near.q_upper), RIGHT_ARM, TRUNK) > margin - 0.002
+    assert COLLISIONS.Distance(_WithUpper(inside.q_upper), RIGHT_ARM, TRUNK) < 0.0
+
+
+def _WithUpper(q_upper):
+    q = _Reset()
+    q[UPPER] = q_upper
+    return q
+
+
 @pytest.mark.parametrize("bad", ["nan_target", "missing_target", "nan_opg"])
 def test_non_finite_input_holds_the_last_good_command(bad):
     h = _Harness()
