@@ -11,7 +11,8 @@ reset pose) at 10 Hz, each solution published one OPG period after the targets
 it was solved for. The stand-in runs before the timing starts; only the HFPG's
 own ``status.solve_ms`` (IK set-up and SNOPT solve) is measured, with the HFPG
 run as a system through its periodic update. ``--no-keep-out`` runs the same stream
-with the arms' keep-out off (its cost: the distance query in every SNOPT evaluation).
+with the arms' keep-out off; ``hfpg_keep_out_solves`` counts the ticks that needed the
+second, constrained solve (the HFPG's module doc).
 """
 
 from __future__ import annotations

@@ -443,9 +443,7 @@ class HighFreqPoseGenerator(LeafSystem):
             # The program without the keep-out first: where its posture keeps every arm x
             # trunk pair at least the margin apart, it is also the optimum with the
             # constraint (which is then satisfied), at about half the cost (module doc).
-            q_solution, info, result_name, converged, usable = self._Solve(
-                self._free_prog if self._keep_out is not None else self._ik.prog(), guess
-            )
+            q_solution, info, result_name, converged, usable = self._Solve(self._free_prog, guess)
             if self._keep_out is not None and not (usable and self._keep_out.evaluator().CheckSatisfied(q_solution)):
                 keep_out_solved = True
                 q_solution, info, result_name, converged, usable = self._Solve(self._ik.prog(), guess)
@@ -489,8 +487,9 @@ class HighFreqPoseGenerator(LeafSystem):
         self._posture_cost = self._ik.get_mutable_prog().AddQuadraticErrorCost(
             np.diag(self._posture_weights), np.zeros(n), self._ik.q()
         )
-        # The same program without the keep-out (a clone shares the costs' evaluators, so
-        # the target frames and the posture cost's coefficients are set once for both).
+        # The same program without the keep-out, solved first every tick (with the
+        # keep-out off, the only one). A clone shares the costs' evaluators, so the target
+        # frames and the posture cost's coefficients are set once for both.
         self._free_prog = self._ik.prog().Clone()
         self._keep_out = None
         if p.keep_out_arm_bodies and p.keep_out_trunk_bodies:
