@@ -302,6 +302,11 @@ def train(
     encoder: str | None = typer.Option(
         None, help="autoencoder encoder: conv (linear code) or keypoints (spatial soft-argmax); default: the config's"
     ),
+    layout_latent: float | None = typer.Option(
+        None,
+        help="weight of the autoencoder loss that ties two latent numbers to the object's place on the "
+        "layout, >= 0 (0: off, the paper's autoencoder; default: the config's)",
+    ),
     corrective_gain: float | None = typer.Option(
         None,
         help="corrective episodes: the share of the gap to the label a target closes per step, "
@@ -347,6 +352,10 @@ def train(
         if not (state_loss_weight >= 0.0 and math.isfinite(state_loss_weight)):
             _Fail(f"--state-loss-weight {state_loss_weight} must be a finite number >= 0")
         config.state_loss_weight = state_loss_weight
+    if layout_latent is not None:
+        if not (layout_latent >= 0.0 and math.isfinite(layout_latent)):
+            _Fail(f"--layout-latent {layout_latent} must be a finite number >= 0")
+        config.layout_latent_weight = layout_latent
     if corrective_gain is not None:
         if not 0.0 < corrective_gain <= 1.0:
             _Fail(f"--corrective-gain {corrective_gain} is not within (0, 1]")

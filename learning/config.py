@@ -147,6 +147,15 @@ class TrainConfig:
     state_loss_weight: float = 1.0
     # Gradient norm clip.
     grad_clip: float = 1.0
+    # Layout supervision of the image latent (0: off, the paper's autoencoder). With a
+    # weight w > 0 the autoencoder's loss is the pixel MSE plus w times the MSE of its
+    # first two latent numbers against the episode's object place (x, y of the first
+    # object on its seed's layout, from the scenario; standardized over the training
+    # episodes to (xy - mean) / (2 std)). Only the training reads the layout; at run time
+    # the latent comes from the image alone. On the cloth the unsupervised latent held
+    # the tab's place as a small part of its spread, below the PB-LSTM's input noise
+    # (docs/learning.md, "The cloth's reach").
+    layout_latent_weight: float = 0.0
 
     # Normalization: per-dimension std floor (after wrench scaling), for constant dims.
     std_floor: float = 1e-2

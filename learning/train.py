@@ -3,7 +3,9 @@
 ``Train(data_dir, out_dir, config)`` runs the paper's two stages ("Teaching and
 Learning"):
 
-1. the autoencoder learns to compress every recorded 128x96 frame to 12 numbers;
+1. the autoencoder learns to compress every recorded 128x96 frame to 12 numbers
+   (optionally, ``config.layout_latent_weight``, with two of them tied to the object's
+   place on the layout: a training signal from the scenario, LayoutTargets);
 2. every frame is encoded, s_t = (latent, scaled wrenches) and u_t = q_command
    are z-scored (a corrective episode of ``wbil collect --policy``, where a policy
    drove the robot, feeds its executed command q_executed as the input u_t and the
@@ -141,12 +143,17 @@ def TrainAutoEncoder(
     time_budget_s: float | None = None,
     progress: bool = True,
     indices: np.ndarray | None = None,
+    layout: np.ndarray | None = None,
 ) -> tuple[AutoEncoder, dict]:
     """Trains an AutoEncoder on (N, 96, 128, 3) uint8 ``frames`` (only those at ``indices``
     if given) with Adam on the pixel MSE.
 
+    With ``layout`` ((N, LAYOUT_DIMS) targets of each frame, LayoutTargets) and
+    ``config.layout_latent_weight`` > 0, the loss adds that weight times the MSE of the
+    first LAYOUT_DIMS latent numbers against them.
     Each epoch draws ``config.autoencoder_frames_per_epoch`` frames at random (0: all).
-    Returns the model (eval mode) and {"train_loss", "validation_loss", "epochs", "seconds"}.
+    Returns the model (eval mode) and {"train_loss", "validation_loss", "epochs", "seconds"}
+    (and "layout_loss", the weighted term's unweighted MSE per epoch, when supervised).
     """
     start = time.monotonic()
     deadline = _Deadline(time_budget_s)
@@ -156,16 +163,27 @@ def TrainAutoEncoder(
     frames_tensor = torch.from_numpy(np.ascontiguousarray(frames))
     pool = torch.as_tensor(np.arange(len(frames)) if indices is None else np.asarray(indices), dtype=torch.long)
     per_epoch = min(config.autoencoder_frames_per_epoch or len(pool), len(pool))
+    supervised = layout is not None and config.layout_latent_weight > 0
+    if supervised and layout.shape != (len(frames), LAYOUT_DIMS):
+        raise ValueError(f"layout targets of shape {layout.shape}, expected ({len(frames)}, {LAYOUT_DIMS})")
+    layout_tensor = torch.as_tensor(layout, dtype=torch.float32) if supervised else None
     history = {"train_loss": [], "validation_loss": [], "epochs": 0}
+    if supervised:
+        history["layout_loss"] = []
     bar = tqdm(range(config.autoencoder_epochs), desc="autoencoder", disable=not progress, unit="epoch")
     for _ in bar:
         model.train()
         order = pool[torch.randperm(len(pool), generator=generator)[:per_epoch]]
-        total, count = 0.0, 0
+        total, layout_total, count = 0.0, 0.0, 0
         for i in range(0, per_epoch, config.autoencoder_batch):
-            images = ImagesToTensor(frames_tensor[order[i : i + config.autoencoder_batch]])
-            reconstruction, _ = model(images)
+            batch = order[i : i + config.autoencoder_batch]
+            images = ImagesToTensor(frames_tensor[batch])
+            reconstruction, latent = model(images)
             loss = torch.nn.functional.mse_loss(reconstruction, images)
+            if supervised:
+                layout_loss = torch.nn.functional.mse_loss(latent[:, :LAYOUT_DIMS], layout_tensor[batch])
+                loss = loss + config.layout_latent_weight * layout_loss
+                layout_total += layout_loss.item() * len(images)
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
@@ -174,6 +192,8 @@ def TrainAutoEncoder(
             if time.monotonic() > deadline:
                 break
         history["train_loss"].append(total / count)
+        if supervised:
+            history["layout_loss"].append(layout_total / count)
         history["epochs"] += 1
         if validation_frames is not None and len(validation_frames):
             history["validation_loss"].append(ReconstructionLoss(model, validation_frames))
@@ -183,6 +203,39 @@ def TrainAutoEncoder(
     model.eval()
     history["seconds"] = time.monotonic() - start
     return model, history
+
+
+# Latent numbers that the layout supervision ties to the object's place (x, y).
+LAYOUT_DIMS = 2
+# Largest standardized layout target: the conv latent is a tanh, bounded by 1.
+_LAYOUT_CLIP = 0.95
+
+
+def LayoutTargets(episodes: list[Episode]) -> tuple[list[np.ndarray], dict]:
+    """The layout supervision's targets (TrainConfig.layout_latent_weight): per episode,
+    each frame's (x, y) of the first object of its scenario on its seed's layout
+    (probe.ObjectPose), standardized over these episodes to (xy - mean) / (2 std) and
+    clipped to +-0.95. Returns the per-episode (T, 2) targets and {"mean_m", "scale_m"}
+    (xy = mean + scale * target)."""
+    from wbil.learning.probe import ObjectPose
+
+    if len(episodes) < 2:
+        raise ValueError("the layout supervision needs at least 2 episodes")
+    places = []
+    for episode in episodes:
+        try:
+            places.append(ObjectPose(episode)[:LAYOUT_DIMS])
+        except (ValueError, KeyError, FileNotFoundError) as e:
+            raise ValueError(
+                f"the layout supervision needs each episode's scenario and its objects: "
+                f"episode of seed {episode.metadata.seed} ({episode.metadata.scenario or episode.metadata.task!r}): {e}"
+            ) from e
+    places = np.array(places)
+    mean = places.mean(axis=0)
+    scale = 2.0 * np.maximum(places.std(axis=0), 1e-3)  # a layout that does not vary: targets 0
+    targets = np.clip((places - mean) / scale, -_LAYOUT_CLIP, _LAYOUT_CLIP).astype(np.float32)
+    per_episode = [np.tile(t, (len(e), 1)) for e, t in zip(episodes, targets, strict=True)]
+    return per_episode, {"mean_m": mean.tolist(), "scale_m": scale.tolist()}
 
 
 @torch.no_grad()
@@ -585,15 +638,35 @@ def _Train(data_dirs: list[Path], out_dir: Path, config: TrainConfig, progress: 
     in_training = np.ones(len(frames), dtype=bool)
     for k in held_out:
         in_training[offsets[k] : offsets[k + 1]] = False
+    layout, layout_scaling = None, None
+    if config.layout_latent_weight > 0:
+        per_episode, layout_scaling = LayoutTargets(episodes)
+        layout = np.concatenate(per_episode)
     ae_budget = max(1.0, config.autoencoder_budget_share * config.time_budget_s - (time.monotonic() - start))
     autoencoder, ae_history = TrainAutoEncoder(
-        frames, config, frames[~in_training], ae_budget, progress, indices=np.flatnonzero(in_training)
+        frames, config, frames[~in_training], ae_budget, progress, indices=np.flatnonzero(in_training), layout=layout
     )
     timings["autoencoder_s"] = ae_history["seconds"]
 
     t = time.monotonic()
     all_latents = EncodeFrames(autoencoder, frames)
     latents = [all_latents[offsets[k] : offsets[k + 1]] for k in range(len(episodes))]
+    layout_summary = None
+    if layout is not None:
+        # How well the supervised numbers give the place, in cm, on the training episodes'
+        # frames and on the held-out ones (never trained on).
+        scale = np.array(layout_scaling["scale_m"])
+        error_cm = 100.0 * (all_latents[:, :LAYOUT_DIMS] - layout) * scale
+        layout_summary = {
+            **layout_scaling,
+            "weight": config.layout_latent_weight,
+            "train_rms_cm": np.sqrt(np.mean(error_cm[in_training] ** 2, axis=0)).tolist(),
+            "validation_rms_cm": np.sqrt(np.mean(error_cm[~in_training] ** 2, axis=0)).tolist()
+            if (~in_training).any()
+            else None,
+            "spread_cm": (100.0 * scale / 2.0).tolist(),
+            "loss": ae_history["layout_loss"],
+        }
     states, commands = StatesAndCommands(episodes, latents, config)
     state_normalizer = Normalizer.Fit(np.concatenate(states), config.std_floor)
     command_normalizer = Normalizer.Fit(np.concatenate(commands), config.std_floor)
@@ -657,6 +730,8 @@ def _Train(data_dirs: list[Path], out_dir: Path, config: TrainConfig, progress: 
             "train_loss": ae_history["train_loss"],
             "validation_loss": ae_history["validation_loss"],
             "validation_episodes": [names[k] for k in sorted(held_out)],
+            # The layout supervision (TrainConfig.layout_latent_weight; None when off).
+            "layout_latent": layout_summary,
         },
         "pblstm": {
             "epochs": lstm_history["epochs"],

@@ -494,3 +494,76 @@ def test_train_on_demonstrations_and_corrective_episodes(tmp_path):
     assert len(summary["pb"]) == 4 and "dagger/episode_000000.h5" in summary["pb"]
     demos = [MakeSyntheticEpisode(length=20, seed=k) for k in range(3)]
     assert summary["start_time_s"] == pytest.approx(np.mean([d.time[0] for d in demos]))
+
+
+def test_layout_targets_are_each_episodes_object_place_standardized():
+    from wbil.learning.probe import ObjectPose
+    from wbil.learning.train import LayoutTargets
+
+    episodes = []
+    for seed in range(6):
+        episode = MakeSyntheticEpisode(length=5 + seed, seed=seed)
+        episode.metadata.scenario = "box_lift"
+        episodes.append(episode)
+    targets, scaling = LayoutTargets(episodes)
+    assert [t.shape for t in targets] == [(len(e), 2) for e in episodes]
+    firsts = np.array([t[0] for t in targets])
+    for t in targets:  # one place per episode
+        assert np.all(t == t[0])
+    np.testing.assert_allclose(firsts.mean(axis=0), 0.0, atol=1e-6)
+    np.testing.assert_allclose(firsts.std(axis=0), 0.5, atol=1e-6)  # (xy - mean) / (2 std)
+    places = np.array([ObjectPose(e)[:2] for e in episodes])
+    np.testing.assert_allclose(np.array(scaling["mean_m"]) + np.array(scaling["scale_m"]) * firsts, places, atol=1e-6)
+    assert np.ptp(places, axis=0).min() > 1e-3  # the seeds' layouts differ
+    no_objects = MakeSyntheticEpisode(length=3, seed=1)
+    no_objects.metadata.scenario = "stand"
+    with pytest.raises(ValueError, match="seed 1.*'stand'.*no objects"):
+        LayoutTargets([episodes[0], no_objects])
+
+
+def test_layout_supervision_ties_the_first_two_latent_numbers_to_the_place():
+    """Frames of a bright square whose image position is the layout: with the supervision
+    the first two latent numbers give the place on frames never trained on; the pixel
+    loss alone does not make them do so."""
+    from wbil.learning.train import EncodeFrames, TrainAutoEncoder
+
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(0)
+    places = rng.uniform(-0.8, 0.8, size=(400, 2)).astype(np.float32)
+    frames = np.full((len(places), 32, 48, 3), 40, np.uint8)
+    for frame, (x, y) in zip(frames, places, strict=True):
+        column, row = int(round(24 + 18 * x)), int(round(16 + 11 * y))
+        frame[row - 3 : row + 3, column - 3 : column + 3] = 230
+    train, held_out = np.arange(320), np.arange(320, 400)
+    results = {}
+    for weight in (0.0, 0.05):
+        config = _SmallConfig(seed=0, autoencoder_epochs=20, autoencoder_batch=16, layout_latent_weight=weight)
+        config.autoencoder.image_height, config.autoencoder.image_width = 32, 48
+        model, history = TrainAutoEncoder(frames, config, progress=False, indices=train, layout=places)
+        latent = EncodeFrames(model, frames[held_out])[:, :2]
+        results[weight] = np.sqrt(np.mean((latent - places[held_out]) ** 2, axis=0))
+        assert ("layout_loss" in history) == (weight > 0)
+    assert history["layout_loss"][-1] < 0.2 * history["layout_loss"][0]
+    assert np.all(results[0.05] < 0.15), results  # the places' spread is 0.46
+    assert np.all(results[0.0] > 0.3), results
+    with pytest.raises(ValueError, match="layout targets of shape"):
+        TrainAutoEncoder(frames, config, progress=False, layout=places[:10])
+
+
+def test_train_with_the_layout_supervision_reports_how_well_the_latent_gives_the_place(tmp_path):
+    data = tmp_path / "data"
+    for seed in range(4):
+        episode = MakeSyntheticEpisode(length=20, seed=seed)
+        episode.metadata.scenario = "box_lift"
+        WriteEpisode(data, episode)
+    config = _SmallConfig(
+        autoencoder_epochs=2, epochs=2, batch=4, seq_length=10, layout_latent_weight=0.05, figures=False
+    )
+    summary = Train(data, tmp_path / "run", config, progress=False)
+    layout = summary["autoencoder"]["layout_latent"]
+    assert layout["weight"] == 0.05 and len(layout["loss"]) == 2
+    assert len(layout["train_rms_cm"]) == 2 and all(np.isfinite(layout["train_rms_cm"]))
+    assert all(s > 0 for s in layout["spread_cm"])
+    assert summary["config"]["layout_latent_weight"] == 0.05
+    plain = Train(data, tmp_path / "plain", dataclasses.replace(config, layout_latent_weight=0.0), progress=False)
+    assert plain["autoencoder"]["layout_latent"] is None
