@@ -152,8 +152,9 @@ def TrainAutoEncoder(
     ``config.layout_latent_weight`` > 0, the loss adds that weight times the MSE of the
     first LAYOUT_DIMS latent numbers against them.
     Each epoch draws ``config.autoencoder_frames_per_epoch`` frames at random (0: all).
-    Returns the model (eval mode) and {"train_loss", "validation_loss", "epochs", "seconds"}
-    (and "layout_loss", the weighted term's unweighted MSE per epoch, when supervised).
+    Returns the model (eval mode) and {"train_loss", "validation_loss" (pixel MSE per
+    epoch), "epochs", "seconds"} (and "layout_loss", the layout term's unweighted MSE per
+    epoch, when supervised).
     """
     start = time.monotonic()
     deadline = _Deadline(time_budget_s)
@@ -179,7 +180,8 @@ def TrainAutoEncoder(
             batch = order[i : i + config.autoencoder_batch]
             images = ImagesToTensor(frames_tensor[batch])
             reconstruction, latent = model(images)
-            loss = torch.nn.functional.mse_loss(reconstruction, images)
+            pixel_loss = torch.nn.functional.mse_loss(reconstruction, images)
+            loss = pixel_loss
             if supervised:
                 layout_loss = torch.nn.functional.mse_loss(latent[:, :LAYOUT_DIMS], layout_tensor[batch])
                 loss = loss + config.layout_latent_weight * layout_loss
@@ -187,7 +189,7 @@ def TrainAutoEncoder(
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
-            total += loss.item() * len(images)
+            total += pixel_loss.item() * len(images)
             count += len(images)
             if time.monotonic() > deadline:
                 break
