@@ -489,9 +489,11 @@ def TrainPBLSTM(
                     break
                 # The first window of a sequence may run free from its first step (the reach
                 # from the start pose, TrainConfig.free_run_start); any window from a random one.
-                start = t0 == 0 and config.free_run_start > 0
-                start = start and bool(torch.rand(1, generator=generator) < config.free_run_start)
-                free = start or (config.free_run > 0 and bool(torch.rand(1, generator=generator) < config.free_run))
+                from_start = t0 == 0 and config.free_run_start > 0
+                from_start = from_start and bool(torch.rand(1, generator=generator) < config.free_run_start)
+                free = from_start or (
+                    config.free_run > 0 and bool(torch.rand(1, generator=generator) < config.free_run)
+                )
                 loss, info = PBLSTMLoss(
                     model,
                     batch,
@@ -501,7 +503,7 @@ def TrainPBLSTM(
                     config.state_hold,
                     config.command_hold,
                     free,
-                    0 if start else None,
+                    0 if from_start else None,
                     config.state_loss_weight,
                 )
                 optimizer.zero_grad()

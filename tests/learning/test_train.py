@@ -133,11 +133,18 @@ def test_an_ensemble_trains_its_members_in_processes_from_consecutive_seeds(tmp_
     config = TrainConfig(pblstm=SMALL, epochs=5, batch=4, seq_length=10, seed=3, ensemble=3, num_threads=2)
     members = TrainEnsemble(sequences, config, progress=False)
     assert len(members) == 3 and all(h["epochs"] == 5 for _, h in members)
-    # Member k is the network a single training with seed 3 + k makes, bit for bit.
-    for k in (0, 2):
-        single, _ = TrainPBLSTM(sequences, dataclasses.replace(config, seed=3 + k, ensemble=1), progress=False)
-        for a, b in zip(members[k][0].state_dict().values(), single.state_dict().values(), strict=True):
-            assert torch.equal(a, b)
+    # Member k is the network a single training with seed 3 + k makes on one torch thread
+    # (a member's, config.pblstm_threads), bit for bit. (On 2 threads the sums round
+    # differently, by about 3e-8.)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(config.pblstm_threads)
+    try:
+        for k in (0, 2):
+            single, _ = TrainPBLSTM(sequences, dataclasses.replace(config, seed=3 + k, ensemble=1), progress=False)
+            for a, b in zip(members[k][0].state_dict().values(), single.state_dict().values(), strict=True):
+                assert torch.equal(a, b)
+    finally:
+        torch.set_num_threads(threads)
     assert not torch.equal(members[0][0].pb, members[1][0].pb)
     # A member that fails in its process is reported with its output.
     with pytest.raises(RuntimeError, match="(?s)member_0 failed.*ValueError"):
@@ -148,6 +155,8 @@ def test_an_ensemble_trains_its_members_in_processes_from_consecutive_seeds(tmp_
     run = LoadRun(tmp_path)
     assert len(run.extra_pblstms) == 1 and summary["pblstm"]["ensemble"] == 2
     assert summary["pblstm"]["member_epochs"] == [3, 3] and len(summary["pblstm"]["member_teacher_forced_mse"]) == 2
+    # Each member's seconds are its training time, within the run's PB-LSTM phase.
+    assert all(0 < s <= summary["timings"]["total_s"] for s in summary["pblstm"]["member_seconds"])
     assert not torch.equal(run.pblstm.pb, run.extra_pblstms[0].pb)
 
 
