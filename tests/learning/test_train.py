@@ -156,7 +156,7 @@ def test_an_ensemble_trains_its_members_in_processes_from_consecutive_seeds(tmp_
     assert len(run.extra_pblstms) == 1 and summary["pblstm"]["ensemble"] == 2
     assert summary["pblstm"]["member_epochs"] == [3, 3] and len(summary["pblstm"]["member_teacher_forced_mse"]) == 2
     # Each member's seconds are its training time, within the run's PB-LSTM phase.
-    assert all(0 < s <= summary["timings"]["total_s"] for s in summary["pblstm"]["member_seconds"])
+    assert all(0 < s <= summary["timings"]["pblstm_s"] for s in summary["pblstm"]["member_seconds"])
     assert not torch.equal(run.pblstm.pb, run.extra_pblstms[0].pb)
 
 
