@@ -91,6 +91,11 @@ class ClothGrasp:
         # the grasp point (world x forward, y left, z up, m) there.
         self.closed_min_distance = float("inf")
         self.closed_offset: list[float] | None = None
+        # Before the first catch: how long the tab lay within the capture distance while the
+        # fingers were open (s). The demonstrator hovers there for 1-2 s, then closes; a
+        # policy that stalls at the tab (never closes) runs it up to the end of the run.
+        self.open_in_reach_s = 0.0
+        self._last_time: float | None = None
 
     def Start(self, root):
         """Turns the weld off (call once, before the run)."""
@@ -120,11 +125,16 @@ class ClothGrasp:
         distance = float(np.linalg.norm(offset))
         self.min_distance = min(self.min_distance, distance)
         closure = self.Closure(root)
+        time = root.get_time()
+        in_reach_open = not self.events and closure < CLOSE_THRESHOLD and distance <= CAPTURE_DISTANCE
+        if in_reach_open and self._last_time is not None:
+            self.open_in_reach_s += time - self._last_time
+        self._last_time = time
         if not self.active and closure >= CLOSE_THRESHOLD and distance < self.closed_min_distance:
             self.closed_min_distance = distance
             self.closed_offset = [round(float(v), 4) for v in offset]
         active = NextGraspActive(self.active, closure, distance)
         if active != self.active:
             SetClothGraspActive(self._plant, self._plant.GetMyContextFromRoot(root), self._task, active)
-            self.events.append((round(root.get_time(), 3), "grasp" if active else "release", round(distance, 4)))
+            self.events.append((round(time, 3), "grasp" if active else "release", round(distance, 4)))
             self.active = active

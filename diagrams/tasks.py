@@ -196,6 +196,8 @@ class ClothMonitor(TaskMonitor):
             # hand missed the tab, or where it caught it.
             "grasp_closed_min_distance_m": _Finite(self.grasp.closed_min_distance) if self.grasp is not None else None,
             "grasp_closed_offset_m": self.grasp.closed_offset if self.grasp is not None else None,
+            # Before the first catch, the time the tab lay within reach of the open fingers.
+            "grasp_open_in_reach_s": round(self.grasp.open_in_reach_s, 3) if self.grasp is not None else None,
         }
 
 
