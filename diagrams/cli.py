@@ -286,6 +286,9 @@ def train(
         None,
         help="share of the state-held training windows whose input commands are held too (default: the config's)",
     ),
+    command_hold_joints: str | None = typer.Option(
+        None, help="joints whose input commands the command hold holds: all or hands (default: the config's)"
+    ),
     free_run: float | None = typer.Option(
         None,
         help="share of training windows that feed the network's own predicted commands back "
@@ -348,6 +351,12 @@ def train(
             if not 0.0 <= share <= 1.0:
                 _Fail(f"--{name.replace('_', '-')} {share} is not within [0, 1]")
             setattr(config, name, share)
+    if command_hold_joints is not None:
+        from wbil.learning.train import COMMAND_HOLD_JOINTS
+
+        if command_hold_joints not in COMMAND_HOLD_JOINTS:
+            _Fail(f"--command-hold-joints {command_hold_joints!r} is not one of {', '.join(COMMAND_HOLD_JOINTS)}")
+        config.command_hold_joints = command_hold_joints
     if state_loss_weight is not None:
         if not (state_loss_weight >= 0.0 and math.isfinite(state_loss_weight)):
             _Fail(f"--state-loss-weight {state_loss_weight} must be a finite number >= 0")

@@ -123,6 +123,13 @@ class TrainConfig:
     # moves, and it stays at the stop for ever (docs/learning.md, "The trash can's
     # stalls"). With both inputs held, the targets' onset must come from its memory.
     command_hold: float = 0.0
+    # Which joints' input commands the command hold holds: "all", or "hands" (the finger
+    # joints only; the body's still follow the recording). At the cloth's hover the onset
+    # to copy is the fingers' close, and holding every joint (1.0) removed the stalls but
+    # made the reach go to one place whatever the layout (docs/learning.md, "The cloth's
+    # stalls at the tab"): with "hands" the network must time the close from memory and
+    # may still read the reach's progress from its own body command.
+    command_hold_joints: str = "all"
     # Free-run windows (0..1): the share of minibatch windows in which, from a random step
     # of the window on (one for the minibatch), the input command u_t is the network's
     # own prediction of it (fed back as the policy runs; gradients flow through it within

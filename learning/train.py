@@ -372,6 +372,7 @@ def PBLSTMLoss(
     free_run: bool = False,
     free_run_onset: int | None = None,
     state_weight: float = 1.0,
+    command_hold_dims: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, dict]:
     """Next-step MSE over a window (lerobot-style ``forward(batch) -> (loss, info)``).
 
@@ -380,7 +381,9 @@ def PBLSTMLoss(
     executed command of corrective episodes), else the command itself. ``state_hold``:
     the share of windows whose observed states are held from a random step on;
     ``command_hold``: the share of those whose input commands are held from the same
-    step too (TrainConfig). ``free_run``: this window feeds each sequence's own
+    step too (TrainConfig); ``command_hold_dims``, a boolean mask over the command's
+    dimensions, limits that hold to those (None: all; TrainConfig.command_hold_joints).
+    ``free_run``: this window feeds each sequence's own
     predicted u back as its input u_t from a random step on (TrainConfig.free_run; the
     holds are skipped), or from step ``free_run_onset`` on where given (0: all but the
     window's first input command are the network's own). ``state_weight`` scales the
@@ -405,13 +408,33 @@ def PBLSTMLoss(
         if command_hold > 0:
             both = held & (torch.rand(count, generator=generator) < command_hold)
             source_u = torch.where(both[:, None], source, steps[None, :])
-            inputs_u = torch.gather(inputs_u, 1, source_u[:, :, None].expand_as(inputs_u))
+            held_u = torch.gather(inputs_u, 1, source_u[:, :, None].expand_as(inputs_u))
+            inputs_u = held_u if command_hold_dims is None else torch.where(command_hold_dims, held_u, inputs_u)
     if input_noise > 0:
         inputs_s = inputs_s + input_noise * torch.randn(inputs_s.shape, generator=generator)
         inputs_u = inputs_u + input_noise * torch.randn(inputs_u.shape, generator=generator)
     pb = model.pb[batch[DEMO_INDEX]]
     predicted_s, predicted_u, hidden = model(inputs_s, inputs_u, pb, hidden)
     return _WindowLoss(model, batch, predicted_s, predicted_u, hidden, state_weight)
+
+
+# TrainConfig.command_hold_joints: which joints' input commands the command hold holds.
+COMMAND_HOLD_JOINTS = ("all", "hands")
+
+
+def CommandHoldDims(joints: str, command_dim: int) -> torch.Tensor | None:
+    """The mask over the command's dimensions that the command hold holds
+    (TrainConfig.command_hold_joints): None for "all"; for "hands", the finger joints of
+    a whole-body command (JOINT_NAMES order)."""
+    if joints not in COMMAND_HOLD_JOINTS:
+        raise ValueError(f"command_hold_joints {joints!r} is not one of {', '.join(COMMAND_HOLD_JOINTS)}")
+    if joints == "all":
+        return None
+    if command_dim != len(JOINT_NAMES):
+        raise ValueError(
+            f'command_hold_joints "hands" needs the whole-body command ({len(JOINT_NAMES)} joints), got {command_dim}'
+        )
+    return torch.tensor([name in HAND_JOINT_NAMES for name in JOINT_NAMES])
 
 
 def _FreeRunPredictions(model, pb, inputs_s, inputs_u, hidden, input_noise, generator, onset=None):
@@ -468,6 +491,7 @@ def TrainPBLSTM(
     count, longest, state_dim = sequences.state.shape
     model_config = PBLSTMConfig(**{**asdict(config.pblstm), "num_demos": count, "state_dim": state_dim})
     model_config.command_dim = sequences.command.shape[2]
+    hold_dims = CommandHoldDims(config.command_hold_joints, model_config.command_dim)
     model = PBLSTM(model_config)
     weights = [p for name, p in model.named_parameters() if name != "pb"]
     optimizer = torch.optim.Adam([{"params": weights, "lr": config.lr}, {"params": [model.pb], "lr": config.pb_lr}])
@@ -505,6 +529,7 @@ def TrainPBLSTM(
                     free,
                     0 if from_start else None,
                     config.state_loss_weight,
+                    command_hold_dims=hold_dims,
                 )
                 optimizer.zero_grad()
                 loss.backward()
@@ -613,6 +638,7 @@ def Train(data_dir, out_dir: str | os.PathLike, config: TrainConfig | None = Non
     folder or a list of folders; LoadTrainingEpisodes) and writes the run folder
     ``out_dir``. Returns the summary (also ``train_summary.json``)."""
     config = config or TrainConfig()
+    CommandHoldDims(config.command_hold_joints, len(JOINT_NAMES))  # a bad name fails before the work
     threads = torch.get_num_threads()
     torch.set_num_threads(config.num_threads)
     try:

@@ -173,6 +173,7 @@ def test_probe_and_train_options_give_clear_errors(tmp_path):
         ("--free-run-start", "2", "--free-run-start 2.0 is not within [0, 1]"),
         ("--state-loss-weight", "nan", "--state-loss-weight nan must be a finite number >= 0"),
         ("--layout-latent", "-1", "--layout-latent -1.0 must be a finite number >= 0"),
+        ("--command-hold-joints", "arms", "--command-hold-joints 'arms' is not one of all, hands"),
     ):
         result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), option, value)
         assert result.returncode == 2, result

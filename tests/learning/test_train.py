@@ -278,6 +278,37 @@ def test_command_hold_holds_the_commands_of_held_windows_from_the_states_onset()
     assert torch.equal(again_u, original_u) and torch.equal(again_s, held_s)
 
 
+def test_command_hold_of_the_hands_holds_only_the_finger_commands():
+    from wbil.learning.config import COMMAND, STATE
+    from wbil.learning.train import CommandHoldDims, PBLSTMLoss
+    from wbil.models.jaxon import HAND_JOINT_NAMES, JOINT_NAMES
+
+    assert CommandHoldDims("all", 3) is None
+    hands = CommandHoldDims("hands", len(JOINT_NAMES))
+    assert hands.sum().item() == len(HAND_JOINT_NAMES) == 12
+    assert [JOINT_NAMES[i] for i in torch.nonzero(hands).flatten()] == HAND_JOINT_NAMES
+    with pytest.raises(ValueError, match="needs the whole-body command"):
+        CommandHoldDims("hands", 3)
+    with pytest.raises(ValueError, match="'arms' is not one of all, hands"):
+        CommandHoldDims("arms", len(JOINT_NAMES))
+
+    batch = _Window(command_dim=len(JOINT_NAMES))
+    recorder = _InputRecorder(_SmallModel(command_dim=len(JOINT_NAMES)))
+    generator = torch.Generator().manual_seed(3)
+    PBLSTMLoss(recorder, batch, state_hold=1.0, command_hold=1.0, generator=generator, command_hold_dims=hands)
+    ((held_s, held_u),) = recorder.calls
+    original_s, original_u = batch[STATE][:, :-1], batch[COMMAND][:, :-1]
+    body = ~hands
+    # The body's commands are the recording; the fingers' hold from the states' onset.
+    assert torch.equal(held_u[:, :, body], original_u[:, :, body])
+    for k in range(len(held_s)):
+        same = [torch.equal(held_s[k, t], original_s[k, t]) for t in range(held_s.shape[1])]
+        onset = same.index(False) - 1 if False in same else held_s.shape[1] - 1
+        fingers = held_u[k, :, hands]
+        assert torch.equal(fingers[: onset + 1], original_u[k, : onset + 1, hands])
+        assert torch.equal(fingers[onset:], original_u[k, onset, hands].expand_as(fingers[onset:]))
+
+
 def test_free_run_window_feeds_the_networks_own_commands_back_from_one_step_on():
     from wbil.learning.config import COMMAND, STATE
     from wbil.learning.train import PBLSTMLoss
@@ -356,9 +387,9 @@ def test_free_run_start_runs_each_sequences_first_window_free_and_no_other():
     calls = []
     original = train_module.PBLSTMLoss
 
-    def Spy(model, batch, hidden, noise, generator, state_hold, command_hold, free, onset, state_weight):
+    def Spy(model, batch, hidden, noise, generator, state_hold, command_hold, free, onset, *rest, **kw):
         calls.append((hidden is None, free, onset))
-        return original(model, batch, hidden, noise, generator, state_hold, command_hold, free, onset, state_weight)
+        return original(model, batch, hidden, noise, generator, state_hold, command_hold, free, onset, *rest, **kw)
 
     rng = np.random.default_rng(0)
     states = [rng.normal(size=(n, 4)).astype(np.float32) for n in (10, 13, 9)]
