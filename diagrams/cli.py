@@ -352,7 +352,7 @@ def train(
                 _Fail(f"--{name.replace('_', '-')} {share} is not within [0, 1]")
             setattr(config, name, share)
     if command_hold_joints is not None:
-        from wbil.learning.train import COMMAND_HOLD_JOINTS
+        from wbil.learning.config import COMMAND_HOLD_JOINTS
 
         if command_hold_joints not in COMMAND_HOLD_JOINTS:
             _Fail(f"--command-hold-joints {command_hold_joints!r} is not one of {', '.join(COMMAND_HOLD_JOINTS)}")
@@ -373,14 +373,14 @@ def train(
         if ensemble < 1:
             _Fail(f"--ensemble {ensemble} must be at least 1")
         config.ensemble = ensemble
-    if command_hold is None:
-        settings, scenarios = TaskTrainingSettings(data)
-        if "command_hold" in settings:
-            config.command_hold = settings["command_hold"]
+    # The task's training settings (scenario ``training``) where no option set them.
+    settings, scenarios = TaskTrainingSettings(data)
+    given = {"command_hold": command_hold, "command_hold_joints": command_hold_joints}
+    for name, value in settings.items():
+        if given[name] is None:
+            setattr(config, name, value)
             if not as_json:
-                typer.echo(
-                    f"command hold {config.command_hold} (scenario {', '.join(scenarios)}: training.command_hold)"
-                )
+                typer.echo(f"{name.replace('_', ' ')} {value} (scenario {', '.join(scenarios)}: training.{name})")
     try:
         summary = Train(data, out, config, progress=not as_json)
     except (EpisodeError, ValueError, FileNotFoundError) as e:
@@ -413,10 +413,15 @@ def TaskTrainingSettings(data_dirs: list[str]) -> tuple[dict, list[str]]:
             values[name] = None
     settings = {}
     if values and all(v is not None for v in values.values()):
-        holds = {v.command_hold for v in values.values()}
-        if len(holds) == 1 and None not in holds:
-            settings["command_hold"] = holds.pop()
+        for name in TRAINING_SETTINGS:
+            chosen = {getattr(v, name) for v in values.values()}
+            if len(chosen) == 1 and None not in chosen:
+                settings[name] = chosen.pop()
     return settings, sorted(names)
+
+
+# The TrainConfig fields a scenario's ``training`` block may set (TrainingConfig).
+TRAINING_SETTINGS = ("command_hold", "command_hold_joints")
 
 
 def _TeleopWorker(job):

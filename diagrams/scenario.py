@@ -165,6 +165,9 @@ class TrainingConfig:
     # but it must also react to what it touches: a hold of 1.0 made it worse there, 0.5
     # is its setting ("The box's hooks").
     command_hold: float | None = None
+    # TrainConfig.command_hold_joints: "all" or "hands" (the hold holds the finger
+    # commands only).
+    command_hold_joints: str | None = None
 
 
 @dataclass
@@ -305,6 +308,11 @@ def _Validate(scenario: Scenario, source: str):
     hold = scenario.training.command_hold
     if hold is not None and not 0.0 <= hold <= 1.0:
         fail("training.command_hold", "must be within [0, 1]")
+    from wbil.learning.config import COMMAND_HOLD_JOINTS
+
+    joints = scenario.training.command_hold_joints
+    if joints is not None and joints not in COMMAND_HOLD_JOINTS:
+        fail("training.command_hold_joints", f"'{joints}' is not one of {list(COMMAND_HOLD_JOINTS)}")
     from wbil.models.jaxon import JOINT_NAMES
 
     if controller.hfpg_arms_pelvis not in ("balance", "opg"):

@@ -25,6 +25,10 @@ MASK = "mask"  # 1 where a time step is real data (sequences are padded to one l
 DEMO_INDEX = "demo_index"  # row of the parametric bias table
 
 
+# TrainConfig.command_hold_joints: which joints' input commands the command hold holds.
+COMMAND_HOLD_JOINTS = ("all", "hands")
+
+
 @dataclass
 class AutoEncoderConfig:
     """Args of AutoEncoder: 3 x 96 x 128 RGB -> latent_dim -> RGB."""

@@ -42,6 +42,7 @@ from tqdm.auto import tqdm
 from wbil.learning.checkpoint import Run, SaveRun
 from wbil.learning.config import (
     COMMAND,
+    COMMAND_HOLD_JOINTS,
     COMMAND_INPUT,
     DEMO_INDEX,
     MASK,
@@ -416,10 +417,6 @@ def PBLSTMLoss(
     pb = model.pb[batch[DEMO_INDEX]]
     predicted_s, predicted_u, hidden = model(inputs_s, inputs_u, pb, hidden)
     return _WindowLoss(model, batch, predicted_s, predicted_u, hidden, state_weight)
-
-
-# TrainConfig.command_hold_joints: which joints' input commands the command hold holds.
-COMMAND_HOLD_JOINTS = ("all", "hands")
 
 
 def CommandHoldDims(joints: str, command_dim: int) -> torch.Tensor | None:

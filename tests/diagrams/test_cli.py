@@ -208,6 +208,11 @@ def test_train_takes_the_tasks_training_settings_from_the_demonstrations_scenari
     assert TaskTrainingSettings([Data("cloth", ["cloth"])]) == ({}, ["cloth"])
     assert TaskTrainingSettings([str(tmp_path / "trash"), str(tmp_path / "box")])[0] == {}
     assert TaskTrainingSettings([Data("gone", ["/nonexistent/x.scenario.yaml"])])[0] == {}
+    # A scenario file's training block may also say which joints the hold holds.
+    hands = tmp_path / "hands.scenario.yaml"
+    hands.write_text("name: hands\ntraining: {command_hold: 1.0, command_hold_joints: hands}\n")
+    settings = {"command_hold": 1.0, "command_hold_joints": "hands"}
+    assert TaskTrainingSettings([Data("hands", [str(hands)])]) == (settings, [str(hands)])
 
 
 def _ProbeData(tmp_path, length):

@@ -67,6 +67,10 @@ def test_controller_opg_settings_are_checked():
     assert LoadScenarioFromString("name: x").training.command_hold is None
     with pytest.raises(ScenarioError, match=r"training\.command_hold"):
         LoadScenarioFromString("training: {command_hold: 2.0}")
+    assert LoadScenarioFromString("training: {command_hold_joints: hands}").training.command_hold_joints == "hands"
+    assert LoadScenarioFromString("name: x").training.command_hold_joints is None
+    with pytest.raises(ScenarioError, match=r"training\.command_hold_joints.*'arms' is not one of"):
+        LoadScenarioFromString("training: {command_hold_joints: arms}")
     with pytest.raises(ScenarioError, match=r"controller\.opg_joint_limits\.KNEE': unknown joint"):
         LoadScenarioFromString("controller: {opg_joint_limits: {KNEE: [0.25, 1.0]}}")
     with pytest.raises(ScenarioError, match=r"controller\.opg_joint_limits\.RLEG_JOINT3"):
