@@ -301,6 +301,7 @@ def test_command_hold_of_the_hands_holds_only_the_finger_commands():
     body = ~hands
     # The body's commands are the recording; the fingers' hold from the states' onset.
     assert torch.equal(held_u[:, :, body], original_u[:, :, body])
+    assert not torch.equal(held_u[:, :, hands], original_u[:, :, hands]), "this seed holds some fingers"
     for k in range(len(held_s)):
         same = [torch.equal(held_s[k, t], original_s[k, t]) for t in range(held_s.shape[1])]
         onset = same.index(False) - 1 if False in same else held_s.shape[1] - 1
