@@ -381,6 +381,12 @@ def train(
             setattr(config, name, value)
             if not as_json:
                 typer.echo(f"{name.replace('_', ' ')} {value} (scenario {', '.join(scenarios)}: training.{name})")
+    if config.command_hold_joints != "all" and config.command_hold == 0:
+        typer.echo(
+            f"warning: command hold joints {config.command_hold_joints} has no effect: the command hold is 0 "
+            "(set --command-hold P)",
+            err=True,
+        )
     try:
         summary = Train(data, out, config, progress=not as_json)
     except (EpisodeError, ValueError, FileNotFoundError) as e:

@@ -178,6 +178,14 @@ def test_probe_and_train_options_give_clear_errors(tmp_path):
         result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), option, value)
         assert result.returncode == 2, result
         assert message in result.stderr and "Traceback" not in result.stderr
+    # The finger-only hold without a command hold does nothing: it says so (the empty
+    # folder then fails the training, after the warning).
+    warning = "warning: command hold joints hands has no effect: the command hold is 0"
+    result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--command-hold-joints", "hands")
+    assert warning in result.stderr and "Traceback" not in result.stderr
+    args = ("--command-hold-joints", "hands", "--command-hold", "1")
+    result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), *args)
+    assert warning not in result.stderr and "Traceback" not in result.stderr
     result = _Run("probe", "--policy", missing, "--data", str(tmp_path), "--stalls", "--aim")
     assert result.returncode == 2, result
     assert "--stalls and --aim are two probes" in result.stderr and "Traceback" not in result.stderr
