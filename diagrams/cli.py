@@ -284,10 +284,13 @@ def train(
     ),
     command_hold: float | None = typer.Option(
         None,
-        help="share of the state-held training windows whose input commands are held too (default: the config's)",
+        help="share of the state-held training windows whose input commands are held too (default: the "
+        "scenario's training.command_hold, else the config's)",
     ),
     command_hold_joints: str | None = typer.Option(
-        None, help="joints whose input commands the command hold holds: all or hands (default: the config's)"
+        None,
+        help="joints whose input commands the command hold holds: all or hands (default: the scenario's "
+        "training.command_hold_joints, else the config's)",
     ),
     free_run: float | None = typer.Option(
         None,
@@ -308,7 +311,8 @@ def train(
     layout_latent: float | None = typer.Option(
         None,
         help="weight of the autoencoder loss that ties two latent numbers to the object's place on the "
-        "layout, >= 0 (0: off, the paper's autoencoder; default: the config's)",
+        "layout, >= 0 (0: off, the paper's autoencoder; default: the scenario's training.layout_latent_weight, "
+        "else the config's)",
     ),
     corrective_gain: float | None = typer.Option(
         None,
@@ -375,7 +379,11 @@ def train(
         config.ensemble = ensemble
     # The task's training settings (scenario ``training``) where no option set them.
     settings, scenarios = TaskTrainingSettings(data)
-    given = {"command_hold": command_hold, "command_hold_joints": command_hold_joints}
+    given = {
+        "command_hold": command_hold,
+        "command_hold_joints": command_hold_joints,
+        "layout_latent_weight": layout_latent,
+    }
     for name, value in settings.items():
         if given[name] is None:
             setattr(config, name, value)
@@ -427,7 +435,7 @@ def TaskTrainingSettings(data_dirs: list[str]) -> tuple[dict, list[str]]:
 
 
 # The TrainConfig fields a scenario's ``training`` block may set (TrainingConfig).
-TRAINING_SETTINGS = ("command_hold", "command_hold_joints")
+TRAINING_SETTINGS = ("command_hold", "command_hold_joints", "layout_latent_weight")
 
 
 def _TeleopWorker(job):

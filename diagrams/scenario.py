@@ -10,6 +10,7 @@ Errors name the file and the offending field (``ScenarioError``).
 """
 
 import dataclasses
+import math
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -168,6 +169,10 @@ class TrainingConfig:
     # TrainConfig.command_hold_joints: "all" or "hands" (the hold holds the finger
     # commands only).
     command_hold_joints: str | None = None
+    # TrainConfig.layout_latent_weight: the weight of the loss that makes the image
+    # latent tell the object's layout (the cloth's reach, docs/learning.md "The cloth's
+    # reach with a layout-supervised latent").
+    layout_latent_weight: float | None = None
 
 
 @dataclass
@@ -313,6 +318,9 @@ def _Validate(scenario: Scenario, source: str):
     joints = scenario.training.command_hold_joints
     if joints is not None and joints not in COMMAND_HOLD_JOINTS:
         fail("training.command_hold_joints", f"'{joints}' is not one of {list(COMMAND_HOLD_JOINTS)}")
+    layout = scenario.training.layout_latent_weight
+    if layout is not None and not (layout >= 0.0 and math.isfinite(layout)):
+        fail("training.layout_latent_weight", "must be a finite number >= 0")
     from wbil.models.jaxon import JOINT_NAMES
 
     if controller.hfpg_arms_pelvis not in ("balance", "opg"):

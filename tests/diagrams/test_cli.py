@@ -218,8 +218,10 @@ def test_train_takes_the_tasks_training_settings_from_the_demonstrations_scenari
     assert TaskTrainingSettings([Data("gone", ["/nonexistent/x.scenario.yaml"])])[0] == {}
     # A scenario file's training block may also say which joints the hold holds.
     hands = tmp_path / "hands.scenario.yaml"
-    hands.write_text("name: hands\ntraining: {command_hold: 1.0, command_hold_joints: hands}\n")
-    settings = {"command_hold": 1.0, "command_hold_joints": "hands"}
+    hands.write_text(
+        "name: hands\ntraining: {command_hold: 1.0, command_hold_joints: hands, layout_latent_weight: 0.05}\n"
+    )
+    settings = {"command_hold": 1.0, "command_hold_joints": "hands", "layout_latent_weight": 0.05}
     assert TaskTrainingSettings([Data("hands", [str(hands)])]) == (settings, [str(hands)])
 
 

@@ -71,6 +71,11 @@ def test_controller_opg_settings_are_checked():
     assert LoadScenarioFromString("name: x").training.command_hold_joints is None
     with pytest.raises(ScenarioError, match=r"training\.command_hold_joints.*'arms' is not one of"):
         LoadScenarioFromString("training: {command_hold_joints: arms}")
+    assert LoadScenarioFromString("training: {layout_latent_weight: 0.05}").training.layout_latent_weight == 0.05
+    assert LoadScenarioFromString("name: x").training.layout_latent_weight is None
+    for bad in ("-0.1", ".nan"):
+        with pytest.raises(ScenarioError, match=r"training\.layout_latent_weight"):
+            LoadScenarioFromString(f"training: {{layout_latent_weight: {bad}}}")
     with pytest.raises(ScenarioError, match=r"controller\.opg_joint_limits\.KNEE': unknown joint"):
         LoadScenarioFromString("controller: {opg_joint_limits: {KNEE: [0.25, 1.0]}}")
     with pytest.raises(ScenarioError, match=r"controller\.opg_joint_limits\.RLEG_JOINT3"):
