@@ -29,3 +29,9 @@ controller: {hfpg_arms_pelvis: opg}
 # An autonomous run (wbil eval) lasts as long as the slowest of the recorded
 # demonstrations (seeds 0-24: 18.9-24.5 s) and a little more.
 teleop: {autonomy_duration_s: 26.0}
+# wbil train on these demonstrations: the image latent's first two numbers learn the
+# cube's place on the layout, and the finger commands are held with the observations so
+# that the close is timed from memory while the reach still reads the body's commands
+# (docs/learning.md, "The cloth's close timed from memory": training seed 0 on 34
+# demonstrations 20 / 20).
+training: {command_hold: 1.0, command_hold_joints: hands, layout_latent_weight: 0.05}

@@ -210,10 +210,14 @@ def test_train_takes_the_tasks_training_settings_from_the_demonstrations_scenari
     box = LoadScenario("box_lift").training.command_hold
     assert box == 0.5
     assert TaskTrainingSettings([Data("box", ["box_lift"])]) == ({"command_hold": box}, ["box_lift"])
+    # The cloth's scenario carries its whole recipe: the finger-only hold and the
+    # layout-supervised latent.
+    cloth = {"command_hold": 1.0, "command_hold_joints": "hands", "layout_latent_weight": 0.05}
+    assert TaskTrainingSettings([Data("cloth", ["cloth"])]) == (cloth, ["cloth"])
     # A task without a training setting, demonstrations of tasks that disagree, or of a
     # scenario that no longer loads: no setting.
-    assert LoadScenario("cloth").training.command_hold is None
-    assert TaskTrainingSettings([Data("cloth", ["cloth"])]) == ({}, ["cloth"])
+    assert LoadScenario("cloth_wide").training.command_hold is None
+    assert TaskTrainingSettings([Data("wide", ["cloth_wide"])]) == ({}, ["cloth_wide"])
     assert TaskTrainingSettings([str(tmp_path / "trash"), str(tmp_path / "box")])[0] == {}
     assert TaskTrainingSettings([Data("gone", ["/nonexistent/x.scenario.yaml"])])[0] == {}
     # A scenario file's training block may also say which joints the hold holds.
