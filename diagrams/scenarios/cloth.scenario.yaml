@@ -32,6 +32,6 @@ teleop: {autonomy_duration_s: 26.0}
 # wbil train on these demonstrations: the image latent's first two numbers learn the
 # cube's place on the layout, and the finger commands are held with the observations so
 # that the close is timed from memory while the reach still reads the body's commands
-# (docs/learning.md, "The cloth's close timed from memory": training seed 0 on 34
-# demonstrations 20 / 20).
+# (docs/learning.md, "The cloth's recipe in its scenario": training seeds 0 and 1 on 34
+# demonstrations 20 / 20 and 15 / 20).
 training: {command_hold: 1.0, command_hold_joints: hands, layout_latent_weight: 0.05}
