@@ -289,8 +289,9 @@ def train(
     ),
     command_hold_joints: str | None = typer.Option(
         None,
-        help="joints whose input commands the command hold holds: all or hands (default: the scenario's "
-        "training.command_hold_joints, else the config's)",
+        help="joints whose input commands the command hold holds: all, hands, or hands_and_stops (the "
+        "fingers', and every joint's where the hold starts at a stop of the demonstrator) (default: the "
+        "scenario's training.command_hold_joints, else the config's)",
     ),
     free_run: float | None = typer.Option(
         None,

@@ -166,8 +166,9 @@ class TrainingConfig:
     # but it must also react to what it touches: a hold of 1.0 made it worse there, 0.5
     # is its setting ("The box's hooks").
     command_hold: float | None = None
-    # TrainConfig.command_hold_joints: "all" or "hands" (the hold holds the finger
-    # commands only).
+    # TrainConfig.command_hold_joints: "all", "hands" (the hold holds the finger
+    # commands only) or "hands_and_stops" (and every joint's where the hold starts at a
+    # stop of the demonstrator).
     command_hold_joints: str | None = None
     # TrainConfig.layout_latent_weight: the weight of the loss that makes the image
     # latent tell the object's layout (the cloth's reach, docs/learning.md "The cloth's

@@ -23,10 +23,11 @@ COMMAND = "command"  # u: whole-body joint command (the target u_t+1)
 COMMAND_INPUT = "command_input"  # the input u_t where it differs (a corrective episode's executed command)
 MASK = "mask"  # 1 where a time step is real data (sequences are padded to one length)
 DEMO_INDEX = "demo_index"  # row of the parametric bias table
+AT_STOP = "at_stop"  # True at the steps of a stop of the demonstrator (TrainConfig.command_hold_joints)
 
 
 # TrainConfig.command_hold_joints: which joints' input commands the command hold holds.
-COMMAND_HOLD_JOINTS = ("all", "hands")
+COMMAND_HOLD_JOINTS = ("all", "hands", "hands_and_stops")
 
 
 @dataclass
@@ -132,7 +133,13 @@ class TrainConfig:
     # to copy is the fingers' close, and holding every joint (1.0) removed the stalls but
     # made the reach go to one place whatever the layout (docs/learning.md, "The cloth's
     # stalls at the tab"): with "hands" the network must time the close from memory and
-    # may still read the reach's progress from its own body command.
+    # may still read the reach's progress from its own body command. "hands_and_stops":
+    # the fingers', and every joint's where the hold starts at a stop of the demonstrator
+    # (learning/stall_probe.py FindStops: its command still for 0.3 s or more, then a
+    # motion). There the body's inputs are still anyway and the hold hides only the next
+    # motion's onset, so the body too must time it from memory (the cloth's pull after the
+    # grasp stalled with "hands", docs/learning.md "The cloth's pull"), while during a
+    # motion the body's inputs stay the recording.
     command_hold_joints: str = "all"
     # Free-run windows (0..1): the share of minibatch windows in which, from a random step
     # of the window on (one for the minibatch), the input command u_t is the network's

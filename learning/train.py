@@ -41,6 +41,7 @@ import torch
 from tqdm.auto import tqdm
 from wbil.learning.checkpoint import Run, SaveRun
 from wbil.learning.config import (
+    AT_STOP,
     COMMAND,
     COMMAND_HOLD_JOINTS,
     COMMAND_INPUT,
@@ -53,6 +54,7 @@ from wbil.learning.config import (
 )
 from wbil.learning.episodes import SENSOR_NAMES, Episode, EpisodeError, ListEpisodes, LoadEpisode
 from wbil.learning.models import PBLSTM, AutoEncoder, ImagesToTensor, LayerStructure, Normalizer, WrenchFeatures
+from wbil.learning.stall_probe import FindStops
 from wbil.models.jaxon import HAND_JOINT_NAMES, JOINT_NAMES
 
 
@@ -68,6 +70,9 @@ class Sequences:
     # (K, T_max, command_dim): the input u_t, where some sequences' inputs differ from
     # their targets (corrective episodes); None: the inputs are ``command``.
     command_input: torch.Tensor | None = None
+    # (K, T_max) bool: True at the steps of a stop of the demonstrator (StopSteps); None:
+    # not known.
+    at_stop: torch.Tensor | None = None
 
     def Batch(self, demo_index: torch.Tensor, start: int, stop: int) -> dict[str, torch.Tensor]:
         batch = {
@@ -78,6 +83,8 @@ class Sequences:
         }
         if self.command_input is not None:
             batch[COMMAND_INPUT] = self.command_input[demo_index, start:stop]
+        if self.at_stop is not None:
+            batch[AT_STOP] = self.at_stop[demo_index, start:stop]
         return batch
 
 
@@ -284,6 +291,21 @@ def PadIdleEnd(
     )
 
 
+def StopSteps(episodes: list[Episode], idle_end_steps: int = 0) -> list[np.ndarray]:
+    """Per episode, a bool per step (and per ``idle_end_steps`` padded step, never a stop):
+    True from the first to the last still step of each stop of its command
+    (stall_probe.FindStops), where the next motion's onset is the demonstrator's timing."""
+    flags = []
+    for episode in episodes:
+        at_stop = np.zeros(len(episode.time) + max(0, idle_end_steps), dtype=bool)
+        if len(episode.time) >= 3:
+            period = float(np.median(np.diff(episode.time)))
+            for stop in FindStops(episode.q_command, period):
+                at_stop[stop.start : stop.end + 1] = True
+        flags.append(at_stop)
+    return flags
+
+
 def InputCommands(episodes: list[Episode]) -> list[np.ndarray] | None:
     """The input u_t of every episode: q_executed for corrective episodes, q_command for
     demonstrations; None when no episode is corrective (inputs = targets)."""
@@ -335,9 +357,11 @@ def MakeSequences(
     state_normalizer: Normalizer,
     command_normalizer: Normalizer,
     input_commands: list[np.ndarray] | None = None,
+    at_stop: list[np.ndarray] | None = None,
 ) -> Sequences:
     """Normalized, zero-padded sequences with their mask; ``input_commands`` (normalized
-    with the commands' statistics) are the input u_t where they differ from the targets."""
+    with the commands' statistics) are the input u_t where they differ from the targets;
+    ``at_stop`` (StopSteps) marks the demonstrator's stops."""
     lengths = [len(s) for s in states]
     count, longest = len(states), max(lengths)
     state = torch.zeros(count, longest, states[0].shape[1])
@@ -354,7 +378,14 @@ def MakeSequences(
             if len(u) != lengths[k]:
                 raise ValueError(f"sequence {k}: {len(u)} input commands for {lengths[k]} steps")
             command_input[k, : len(u)] = torch.from_numpy(command_normalizer.Normalize(u))
-    return Sequences(state, command, mask, lengths, command_input)
+    stops = None
+    if at_stop is not None:
+        stops = torch.zeros(count, longest, dtype=torch.bool)
+        for k, flags in enumerate(at_stop):
+            if len(flags) != lengths[k]:
+                raise ValueError(f"sequence {k}: {len(flags)} stop flags for {lengths[k]} steps")
+            stops[k, : len(flags)] = torch.from_numpy(np.asarray(flags, dtype=bool))
+    return Sequences(state, command, mask, lengths, command_input, stops)
 
 
 def _MaskedMse(prediction: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -374,6 +405,7 @@ def PBLSTMLoss(
     free_run_onset: int | None = None,
     state_weight: float = 1.0,
     command_hold_dims: torch.Tensor | None = None,
+    command_hold_at_stops: bool = False,
 ) -> tuple[torch.Tensor, dict]:
     """Next-step MSE over a window (lerobot-style ``forward(batch) -> (loss, info)``).
 
@@ -383,7 +415,9 @@ def PBLSTMLoss(
     the share of windows whose observed states are held from a random step on;
     ``command_hold``: the share of those whose input commands are held from the same
     step too (TrainConfig); ``command_hold_dims``, a boolean mask over the command's
-    dimensions, limits that hold to those (None: all; TrainConfig.command_hold_joints).
+    dimensions, limits that hold to those (None: all; TrainConfig.command_hold_joints),
+    except in the windows whose hold starts at a stop (``batch[AT_STOP]``) where
+    ``command_hold_at_stops`` holds every joint ("hands_and_stops").
     ``free_run``: this window feeds each sequence's own
     predicted u back as its input u_t from a random step on (TrainConfig.free_run; the
     holds are skipped), or from step ``free_run_onset`` on where given (0: all but the
@@ -410,7 +444,16 @@ def PBLSTMLoss(
             both = held & (torch.rand(count, generator=generator) < command_hold)
             source_u = torch.where(both[:, None], source, steps[None, :])
             held_u = torch.gather(inputs_u, 1, source_u[:, :, None].expand_as(inputs_u))
-            inputs_u = held_u if command_hold_dims is None else torch.where(command_hold_dims, held_u, inputs_u)
+            if command_hold_dims is None:
+                inputs_u = held_u
+            else:
+                dims = command_hold_dims[None, None, :]
+                if command_hold_at_stops:
+                    if AT_STOP not in batch:
+                        raise ValueError("the command hold at stops needs the stops (Sequences.at_stop)")
+                    onset_at_stop = torch.gather(batch[AT_STOP][:, :-1], 1, onset[:, None])[:, 0]
+                    dims = dims | onset_at_stop[:, None, None]
+                inputs_u = torch.where(dims, held_u, inputs_u)
     if input_noise > 0:
         inputs_s = inputs_s + input_noise * torch.randn(inputs_s.shape, generator=generator)
         inputs_u = inputs_u + input_noise * torch.randn(inputs_u.shape, generator=generator)
@@ -421,15 +464,17 @@ def PBLSTMLoss(
 
 def CommandHoldDims(joints: str, command_dim: int) -> torch.Tensor | None:
     """The mask over the command's dimensions that the command hold holds
-    (TrainConfig.command_hold_joints): None for "all"; for "hands", the finger joints of
-    a whole-body command (JOINT_NAMES order)."""
+    (TrainConfig.command_hold_joints): None for "all"; for "hands" and "hands_and_stops",
+    the finger joints of a whole-body command (JOINT_NAMES order; at a stop, the latter
+    holds every joint, PBLSTMLoss)."""
     if joints not in COMMAND_HOLD_JOINTS:
         raise ValueError(f"command_hold_joints {joints!r} is not one of {', '.join(COMMAND_HOLD_JOINTS)}")
     if joints == "all":
         return None
     if command_dim != len(JOINT_NAMES):
         raise ValueError(
-            f'command_hold_joints "hands" needs the whole-body command ({len(JOINT_NAMES)} joints), got {command_dim}'
+            f"command_hold_joints {joints!r} needs the whole-body command ({len(JOINT_NAMES)} joints), "
+            f"got {command_dim}"
         )
     return torch.tensor([name in HAND_JOINT_NAMES for name in JOINT_NAMES])
 
@@ -527,6 +572,7 @@ def TrainPBLSTM(
                     0 if from_start else None,
                     config.state_loss_weight,
                     command_hold_dims=hold_dims,
+                    command_hold_at_stops=config.command_hold_joints == "hands_and_stops",
                 )
                 optimizer.zero_grad()
                 loss.backward()
@@ -707,7 +753,8 @@ def _Train(data_dirs: list[Path], out_dir: Path, config: TrainConfig, progress: 
     padded_states, padded_commands = PadIdleEnd(states, commands, config.idle_end_steps)
     if inputs is not None:
         inputs = PadIdleEnd(inputs, inputs, config.idle_end_steps)[0]  # the executed command rests too
-    sequences = MakeSequences(padded_states, padded_commands, state_normalizer, command_normalizer, inputs)
+    at_stop = StopSteps(episodes, config.idle_end_steps)
+    sequences = MakeSequences(padded_states, padded_commands, state_normalizer, command_normalizer, inputs, at_stop)
     timings["encode_s"] = time.monotonic() - t
 
     lstm_budget = max(1.0, budget_end - config.reserve_s - time.monotonic())

@@ -310,6 +310,98 @@ def test_command_hold_of_the_hands_holds_only_the_finger_commands():
         assert torch.equal(fingers[onset:], original_u[k, onset, hands].expand_as(fingers[onset:]))
 
 
+def test_command_hold_at_stops_holds_every_joint_where_the_hold_starts_at_a_stop():
+    from wbil.learning.config import AT_STOP, COMMAND, STATE
+    from wbil.learning.train import CommandHoldDims, PBLSTMLoss
+    from wbil.models.jaxon import JOINT_NAMES
+
+    hands = CommandHoldDims("hands_and_stops", len(JOINT_NAMES))
+    assert torch.equal(hands, CommandHoldDims("hands", len(JOINT_NAMES)))
+    count, length = 40, 12
+    batch = _Window(count=count, length=length, command_dim=len(JOINT_NAMES))
+    at_stop = torch.zeros(count, length, dtype=torch.bool)
+    at_stop[:, 3:7] = True  # a stop of the demonstrator at steps 3-6 of every window
+    batch[AT_STOP] = at_stop
+    recorder = _InputRecorder(_SmallModel(count=count, command_dim=len(JOINT_NAMES)))
+    generator = torch.Generator().manual_seed(5)
+    PBLSTMLoss(
+        recorder,
+        batch,
+        state_hold=1.0,
+        command_hold=1.0,
+        generator=generator,
+        command_hold_dims=hands,
+        command_hold_at_stops=True,
+    )
+    ((held_s, held_u),) = recorder.calls
+    original_s, original_u = batch[STATE][:, :-1], batch[COMMAND][:, :-1]
+    kinds = set()
+    for k in range(count):
+        same = [torch.equal(held_s[k, t], original_s[k, t]) for t in range(held_s.shape[1])]
+        onset = same.index(False) - 1 if False in same else held_s.shape[1] - 1
+        joints = torch.ones_like(hands) if at_stop[k, onset] else hands
+        kinds.add(bool(at_stop[k, onset]))
+        # The held joints keep the onset's command; the others stay the recording.
+        assert torch.equal(held_u[k, :, ~joints], original_u[k, :, ~joints])
+        assert torch.equal(held_u[k, : onset + 1], original_u[k, : onset + 1])
+        assert torch.equal(held_u[k, onset:, joints], original_u[k, onset, joints].expand_as(held_u[k, onset:, joints]))
+    assert kinds == {True, False}, "this seed starts holds both at the stop and elsewhere"
+    del batch[AT_STOP]
+    with pytest.raises(ValueError, match="needs the stops"):
+        PBLSTMLoss(
+            recorder, batch, state_hold=1.0, command_hold=1.0, command_hold_dims=hands, command_hold_at_stops=True
+        )
+
+
+def test_stop_steps_mark_the_demonstrators_stops_and_travel_with_the_sequences():
+    from wbil.learning.config import AT_STOP
+    from wbil.learning.synthetic import MakeSyntheticEpisode
+    from wbil.learning.train import StopSteps
+
+    episode = MakeSyntheticEpisode(length=60, seed=0)
+    ramp = np.concatenate([0.05 * np.arange(10), np.full(8, 0.5), 0.5 + 0.05 * np.arange(1, 43)])
+    episode.q_command = np.repeat(ramp[:, None], episode.q_command.shape[1], axis=1).astype(np.float32)
+    (flags,) = StopSteps([episode], idle_end_steps=3)
+    # Still from step 10 to 17 (0.8 s at 10 Hz), then moving on: a stop; the padded end is none.
+    assert len(flags) == 63 and np.flatnonzero(flags).tolist() == list(range(10, 18))
+    states, commands = [np.zeros((63, 2), np.float32)], [np.zeros((63, 3), np.float32)]
+    normalizers = [Normalizer.Fit(np.concatenate(x), 1e-2) for x in (states, commands)]
+    sequences = MakeSequences(states, commands, *normalizers, at_stop=[flags])
+    assert sequences.Batch(torch.tensor([0]), 8, 12)[AT_STOP].tolist() == [[False, False, True, True]]
+    with pytest.raises(ValueError, match="62 stop flags for 63 steps"):
+        MakeSequences(states, commands, *normalizers, at_stop=[flags[:-1]])
+
+
+def test_training_with_the_hold_at_stops_feeds_the_stops_to_every_window(tmp_path, tiny_run):
+    from wbil.learning import train as train_module
+    from wbil.learning.config import AT_STOP
+
+    seen = []
+    original = train_module.PBLSTMLoss
+
+    def Spy(model, batch, *args, **kw):
+        if args:  # a training window (TeacherForcedMse's calls take no holds)
+            seen.append((kw["command_hold_at_stops"], AT_STOP in batch))
+        return original(model, batch, *args, **kw)
+
+    train_module.PBLSTMLoss = Spy
+    try:
+        config = _SmallConfig(
+            autoencoder_epochs=1,
+            epochs=2,
+            batch=4,
+            seq_length=10,
+            figures=False,
+            command_hold=1.0,
+            command_hold_joints="hands_and_stops",
+        )
+        summary = Train(tiny_run[0], tmp_path, config, progress=False)
+    finally:
+        train_module.PBLSTMLoss = original
+    assert seen and set(seen) == {(True, True)}
+    assert summary["config"]["command_hold_joints"] == "hands_and_stops"
+
+
 def test_free_run_window_feeds_the_networks_own_commands_back_from_one_step_on():
     from wbil.learning.config import COMMAND, STATE
     from wbil.learning.train import PBLSTMLoss
