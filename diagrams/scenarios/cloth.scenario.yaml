@@ -30,9 +30,10 @@ controller: {hfpg_arms_pelvis: opg}
 # demonstrations (seeds 0-24: 18.9-24.5 s) and a little more.
 teleop: {autonomy_duration_s: 26.0}
 # wbil train on these demonstrations: the image latent's first two numbers learn the
-# cube's place on the layout; the finger commands are held with the observations so
-# that the close is timed from memory while the reach still reads the body's commands,
-# and every joint's where the hold starts at a stop of the demonstrator, so that the
-# pull after the grasp is timed from memory too (docs/learning.md, "The cloth's pull":
-# it removed the stall after the grasp that the finger-only hold left).
-training: {command_hold: 1.0, command_hold_joints: hands_and_stops, layout_latent_weight: 0.05}
+# cube's place on the layout, and the finger commands are held with the observations so
+# that the close is timed from memory while the reach still reads the body's commands
+# (docs/learning.md, "The cloth's recipe in its scenario": training seeds 0, 1 and 2 on
+# 34 demonstrations 20, 15 and 14 / 20). The hold at the demonstrator's stops
+# (hands_and_stops) removed the stall after the grasp on seeds 1 and 2 but missed the
+# reach on seed 0 ("The cloth's pull"); it is not the default.
+training: {command_hold: 1.0, command_hold_joints: hands, layout_latent_weight: 0.05}
