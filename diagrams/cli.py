@@ -289,8 +289,9 @@ def train(
     ),
     command_hold_joints: str | None = typer.Option(
         None,
-        help="joints whose input commands the command hold holds: all, hands, or hands_and_stops (the "
-        "fingers', and every joint's where the hold starts at a stop of the demonstrator) (default: the "
+        help="joints whose input commands the command hold holds: all, hands, hands_and_stops (the "
+        "fingers', and every joint's where the hold starts at a stop of the demonstrator) or "
+        "hands_and_grasp_stops (as that, at the stops with the fingers closed only) (default: the "
         "scenario's training.command_hold_joints, else the config's)",
     ),
     free_run: float | None = typer.Option(

@@ -167,8 +167,9 @@ class TrainingConfig:
     # is its setting ("The box's hooks").
     command_hold: float | None = None
     # TrainConfig.command_hold_joints: "all", "hands" (the hold holds the finger
-    # commands only) or "hands_and_stops" (and every joint's where the hold starts at a
-    # stop of the demonstrator).
+    # commands only), "hands_and_stops" (and every joint's where the hold starts at a
+    # stop of the demonstrator) or "hands_and_grasp_stops" (at its stops with the fingers
+    # closed only).
     command_hold_joints: str | None = None
     # TrainConfig.layout_latent_weight: the weight of the loss that makes the image
     # latent tell the object's layout (the cloth's reach, docs/learning.md "The cloth's

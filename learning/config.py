@@ -27,7 +27,10 @@ AT_STOP = "at_stop"  # True at the steps of a stop of the demonstrator (TrainCon
 
 
 # TrainConfig.command_hold_joints: which joints' input commands the command hold holds.
-COMMAND_HOLD_JOINTS = ("all", "hands", "hands_and_stops")
+COMMAND_HOLD_JOINTS = ("all", "hands", "hands_and_stops", "hands_and_grasp_stops")
+# The choices that hold every joint at some of the demonstrator's stops (PBLSTMLoss's
+# command_hold_at_stops): at all of them, or at those with the fingers closed only.
+COMMAND_HOLD_AT_STOPS = ("hands_and_stops", "hands_and_grasp_stops")
 
 
 @dataclass
@@ -139,7 +142,11 @@ class TrainConfig:
     # motion). There the body's inputs are still anyway and the hold hides only the next
     # motion's onset, so the body too must time it from memory (the cloth's pull after the
     # grasp stalled with "hands", docs/learning.md "The cloth's pull"), while during a
-    # motion the body's inputs stay the recording.
+    # motion the body's inputs stay the recording. "hands_and_grasp_stops": as that, but
+    # only at the stops where the fingers are closed (StopSteps' closed_only: a finger
+    # command past the middle of its range in the episode), the grasp's wait before the
+    # pull; the reach's waypoint stops keep the finger-only hold (there the all-joint hold
+    # made the rest of the reach come from memory and miss, "The cloth's pull").
     command_hold_joints: str = "all"
     # Free-run windows (0..1): the share of minibatch windows in which, from a random step
     # of the window on (one for the minibatch), the input command u_t is the network's

@@ -43,6 +43,7 @@ from wbil.learning.checkpoint import Run, SaveRun
 from wbil.learning.config import (
     AT_STOP,
     COMMAND,
+    COMMAND_HOLD_AT_STOPS,
     COMMAND_HOLD_JOINTS,
     COMMAND_INPUT,
     DEMO_INDEX,
@@ -291,19 +292,40 @@ def PadIdleEnd(
     )
 
 
-def StopSteps(episodes: list[Episode], idle_end_steps: int = 0) -> list[np.ndarray]:
+def StopSteps(episodes: list[Episode], idle_end_steps: int = 0, closed_only: bool = False) -> list[np.ndarray]:
     """Per episode, a bool per step (and per ``idle_end_steps`` padded step, never a stop):
     True from the first to the last still step of each stop of its command
-    (stall_probe.FindStops), where the next motion's onset is the demonstrator's timing."""
+    (stall_probe.FindStops), where the next motion's onset is the demonstrator's timing.
+    ``closed_only`` keeps the stops where some finger's command (a whole-body command,
+    JOINT_NAMES order) is closed at the stop's first step: past the middle of that finger's
+    range over the episode, a range of at least CLOSED_FINGER_RANGE_RAD (the grasp's wait
+    before the pull; fingers that never move, the box's locked ones, are never closed)."""
     flags = []
+    fingers = [JOINT_NAMES.index(name) for name in HAND_JOINT_NAMES]
     for episode in episodes:
         at_stop = np.zeros(len(episode.time) + max(0, idle_end_steps), dtype=bool)
         if len(episode.time) >= 3:
             period = float(np.median(np.diff(episode.time)))
-            for stop in FindStops(episode.q_command, period):
+            q = np.asarray(episode.q_command, dtype=float)
+            if closed_only and q.shape[1] != len(JOINT_NAMES):
+                raise ValueError(
+                    f"the stops with the fingers closed need the whole-body command ({len(JOINT_NAMES)} joints), "
+                    f"got {q.shape[1]}"
+                )
+            for stop in FindStops(q, period):
+                if closed_only:
+                    low, high = q[:, fingers].min(axis=0), q[:, fingers].max(axis=0)
+                    closed = (high - low >= CLOSED_FINGER_RANGE_RAD) & (q[stop.start, fingers] > 0.5 * (low + high))
+                    if not closed.any():
+                        continue
                 at_stop[stop.start : stop.end + 1] = True
         flags.append(at_stop)
     return flags
+
+
+# The least range (rad) over an episode of a finger command that StopSteps' closed_only
+# counts as opening and closing.
+CLOSED_FINGER_RANGE_RAD = 0.1
 
 
 def InputCommands(episodes: list[Episode]) -> list[np.ndarray] | None:
@@ -417,7 +439,8 @@ def PBLSTMLoss(
     step too (TrainConfig); ``command_hold_dims``, a boolean mask over the command's
     dimensions, limits that hold to those (None: all; TrainConfig.command_hold_joints),
     except in the windows whose hold starts at a stop (``batch[AT_STOP]``) where
-    ``command_hold_at_stops`` holds every joint ("hands_and_stops").
+    ``command_hold_at_stops`` holds every joint ("hands_and_stops", and
+    "hands_and_grasp_stops" with only the fingers-closed stops marked, StopSteps).
     ``free_run``: this window feeds each sequence's own
     predicted u back as its input u_t from a random step on (TrainConfig.free_run; the
     holds are skipped), or from step ``free_run_onset`` on where given (0: all but the
@@ -464,9 +487,9 @@ def PBLSTMLoss(
 
 def CommandHoldDims(joints: str, command_dim: int) -> torch.Tensor | None:
     """The mask over the command's dimensions that the command hold holds
-    (TrainConfig.command_hold_joints): None for "all"; for "hands" and "hands_and_stops",
-    the finger joints of a whole-body command (JOINT_NAMES order; at a stop, the latter
-    holds every joint, PBLSTMLoss)."""
+    (TrainConfig.command_hold_joints): None for "all"; for "hands" and the "hands_and_..."
+    choices, the finger joints of a whole-body command (JOINT_NAMES order; at their stops,
+    the latter hold every joint, PBLSTMLoss)."""
     if joints not in COMMAND_HOLD_JOINTS:
         raise ValueError(f"command_hold_joints {joints!r} is not one of {', '.join(COMMAND_HOLD_JOINTS)}")
     if joints == "all":
@@ -572,7 +595,7 @@ def TrainPBLSTM(
                     0 if from_start else None,
                     config.state_loss_weight,
                     command_hold_dims=hold_dims,
-                    command_hold_at_stops=config.command_hold_joints == "hands_and_stops",
+                    command_hold_at_stops=config.command_hold_joints in COMMAND_HOLD_AT_STOPS,
                 )
                 optimizer.zero_grad()
                 loss.backward()
@@ -753,7 +776,8 @@ def _Train(data_dirs: list[Path], out_dir: Path, config: TrainConfig, progress: 
     padded_states, padded_commands = PadIdleEnd(states, commands, config.idle_end_steps)
     if inputs is not None:
         inputs = PadIdleEnd(inputs, inputs, config.idle_end_steps)[0]  # the executed command rests too
-    at_stop = StopSteps(episodes, config.idle_end_steps)
+    closed_only = config.command_hold_joints == "hands_and_grasp_stops"
+    at_stop = StopSteps(episodes, config.idle_end_steps, closed_only=closed_only)
     sequences = MakeSequences(padded_states, padded_commands, state_normalizer, command_normalizer, inputs, at_stop)
     timings["encode_s"] = time.monotonic() - t
 

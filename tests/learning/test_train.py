@@ -372,19 +372,53 @@ def test_stop_steps_mark_the_demonstrators_stops_and_travel_with_the_sequences()
         MakeSequences(states, commands, *normalizers, at_stop=[flags[:-1]])
 
 
-def test_training_with_the_hold_at_stops_feeds_the_stops_to_every_window(tmp_path, tiny_run):
+def test_stop_steps_closed_only_keep_the_stops_where_the_fingers_are_closed():
+    from wbil.learning.synthetic import MakeSyntheticEpisode
+    from wbil.learning.train import StopSteps
+    from wbil.models.jaxon import HAND_JOINT_NAMES, JOINT_NAMES
+
+    episode = MakeSyntheticEpisode(length=60, seed=0)
+    assert episode.q_command.shape[1] == len(JOINT_NAMES)
+    # The body: a reach, a stop at steps 10-17, on to step 25, a stop at 25-33, a pull.
+    body = np.concatenate([0.05 * np.arange(10), np.full(8, 0.5), 0.5 + 0.05 * np.arange(1, 9), np.full(8, 0.9)])
+    body = np.concatenate([body, 0.9 + 0.05 * np.arange(1, 60 - len(body) + 1)])
+    command = np.repeat(body[:, None], len(JOINT_NAMES), axis=1)
+    fingers = [JOINT_NAMES.index(name) for name in HAND_JOINT_NAMES]
+    command[:, fingers] = 0.0
+    command[18:26, fingers[0]] = np.linspace(0.2, 1.3, 8)  # the close, between the two stops
+    command[26:, fingers[0]] = 1.3  # closed at the second stop
+    episode.q_command = command.astype(np.float32)
+    (every,) = StopSteps([episode])
+    assert np.flatnonzero(every).tolist() == list(range(10, 18)) + list(range(25, 34))
+    (closed,) = StopSteps([episode], idle_end_steps=2, closed_only=True)
+    assert len(closed) == 62 and np.flatnonzero(closed).tolist() == list(range(25, 34))
+    # Fingers that never move (the box's locked ones) are never closed.
+    command[:, fingers] = 1.57
+    episode.q_command = command.astype(np.float32)
+    assert not StopSteps([episode], closed_only=True)[0].any()
+    episode.q_command = command[:, :3].astype(np.float32)
+    with pytest.raises(ValueError, match="whole-body command"):
+        StopSteps([episode], closed_only=True)
+
+
+@pytest.mark.parametrize("joints", ["hands_and_stops", "hands_and_grasp_stops"])
+def test_training_with_the_hold_at_stops_feeds_the_stops_to_every_window(tmp_path, tiny_run, joints):
     from wbil.learning import train as train_module
     from wbil.learning.config import AT_STOP
 
-    seen = []
-    original = train_module.PBLSTMLoss
+    seen, closed_only = [], []
+    original, original_stops = train_module.PBLSTMLoss, train_module.StopSteps
 
     def Spy(model, batch, *args, **kw):
         if args:  # a training window (TeacherForcedMse's calls take no holds)
             seen.append((kw["command_hold_at_stops"], AT_STOP in batch))
         return original(model, batch, *args, **kw)
 
-    train_module.PBLSTMLoss = Spy
+    def SpyStops(episodes, idle_end_steps=0, **kw):
+        closed_only.append(kw.get("closed_only", False))
+        return original_stops(episodes, idle_end_steps, **kw)
+
+    train_module.PBLSTMLoss, train_module.StopSteps = Spy, SpyStops
     try:
         config = _SmallConfig(
             autoencoder_epochs=1,
@@ -393,13 +427,14 @@ def test_training_with_the_hold_at_stops_feeds_the_stops_to_every_window(tmp_pat
             seq_length=10,
             figures=False,
             command_hold=1.0,
-            command_hold_joints="hands_and_stops",
+            command_hold_joints=joints,
         )
         summary = Train(tiny_run[0], tmp_path, config, progress=False)
     finally:
-        train_module.PBLSTMLoss = original
+        train_module.PBLSTMLoss, train_module.StopSteps = original, original_stops
     assert seen and set(seen) == {(True, True)}
-    assert summary["config"]["command_hold_joints"] == "hands_and_stops"
+    assert closed_only == [joints == "hands_and_grasp_stops"]
+    assert summary["config"]["command_hold_joints"] == joints
 
 
 def test_free_run_window_feeds_the_networks_own_commands_back_from_one_step_on():
