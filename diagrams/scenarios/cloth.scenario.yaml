@@ -35,5 +35,7 @@ teleop: {autonomy_duration_s: 26.0}
 # (docs/learning.md, "The cloth's recipe in its scenario": training seeds 0, 1 and 2 on
 # 34 demonstrations 20, 15 and 14 / 20). The hold at the demonstrator's stops
 # (hands_and_stops) removed the stall after the grasp on seeds 1 and 2 but missed the
-# reach on seed 0 ("The cloth's pull"); it is not the default.
+# reach on seed 0 ("The cloth's pull"); the hold at the grasp's stop only
+# (hands_and_grasp_stops) did 14, 9, 17 / 20, its pull early on seed 1 ("The cloth's
+# pull after the grasp"). Neither is the default.
 training: {command_hold: 1.0, command_hold_joints: hands, layout_latent_weight: 0.05}
