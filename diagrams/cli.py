@@ -316,6 +316,12 @@ def train(
         "layout, >= 0 (0: off, the paper's autoencoder; default: the scenario's training.layout_latent_weight, "
         "else the config's)",
     ),
+    layout_latent_target: str | None = typer.Option(
+        None,
+        help="what the layout supervision ties latent numbers to: place, or place_and_grasp_offset (cloth: "
+        "also the tab's offset from the grasp point on each frame); default: the scenario's "
+        "training.layout_latent_target, else the config's",
+    ),
     corrective_gain: float | None = typer.Option(
         None,
         help="corrective episodes: the share of the gap to the label a target closes per step, "
@@ -371,6 +377,12 @@ def train(
         if not (layout_latent >= 0.0 and math.isfinite(layout_latent)):
             _Fail(f"--layout-latent {layout_latent} must be a finite number >= 0")
         config.layout_latent_weight = layout_latent
+    if layout_latent_target is not None:
+        from wbil.learning.config import LAYOUT_LATENT_TARGETS
+
+        if layout_latent_target not in LAYOUT_LATENT_TARGETS:
+            _Fail(f"--layout-latent-target {layout_latent_target!r} is not one of {', '.join(LAYOUT_LATENT_TARGETS)}")
+        config.layout_latent_target = layout_latent_target
     if corrective_gain is not None:
         if not 0.0 < corrective_gain <= 1.0:
             _Fail(f"--corrective-gain {corrective_gain} is not within (0, 1]")
@@ -385,6 +397,7 @@ def train(
         "command_hold": command_hold,
         "command_hold_joints": command_hold_joints,
         "layout_latent_weight": layout_latent,
+        "layout_latent_target": layout_latent_target,
     }
     for name, value in settings.items():
         if given[name] is None:
@@ -437,7 +450,7 @@ def TaskTrainingSettings(data_dirs: list[str]) -> tuple[dict, list[str]]:
 
 
 # The TrainConfig fields a scenario's ``training`` block may set (TrainingConfig).
-TRAINING_SETTINGS = ("command_hold", "command_hold_joints", "layout_latent_weight")
+TRAINING_SETTINGS = ("command_hold", "command_hold_joints", "layout_latent_weight", "layout_latent_target")
 
 
 def _TeleopWorker(job):

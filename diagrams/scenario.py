@@ -175,6 +175,9 @@ class TrainingConfig:
     # latent tell the object's layout (the cloth's reach, docs/learning.md "The cloth's
     # reach with a layout-supervised latent").
     layout_latent_weight: float | None = None
+    # TrainConfig.layout_latent_target: "place", or "place_and_grasp_offset" (the cloth's
+    # tab offset from the grasp point too).
+    layout_latent_target: str | None = None
 
 
 @dataclass
@@ -323,6 +326,11 @@ def _Validate(scenario: Scenario, source: str):
     layout = scenario.training.layout_latent_weight
     if layout is not None and not (layout >= 0.0 and math.isfinite(layout)):
         fail("training.layout_latent_weight", "must be a finite number >= 0")
+    from wbil.learning.config import LAYOUT_LATENT_TARGETS
+
+    target = scenario.training.layout_latent_target
+    if target is not None and target not in LAYOUT_LATENT_TARGETS:
+        fail("training.layout_latent_target", f"'{target}' is not one of {list(LAYOUT_LATENT_TARGETS)}")
     from wbil.models.jaxon import JOINT_NAMES
 
     if controller.hfpg_arms_pelvis not in ("balance", "opg"):

@@ -31,6 +31,8 @@ COMMAND_HOLD_JOINTS = ("all", "hands", "hands_and_stops", "hands_and_grasp_stops
 # The choices that hold every joint at some of the demonstrator's stops (PBLSTMLoss's
 # command_hold_at_stops): at all of them, or at those with the fingers closed only.
 COMMAND_HOLD_AT_STOPS = ("hands_and_stops", "hands_and_grasp_stops")
+# TrainConfig.layout_latent_target: what the layout supervision ties latent numbers to.
+LAYOUT_LATENT_TARGETS = ("place", "place_and_grasp_offset")
 
 
 @dataclass
@@ -181,6 +183,14 @@ class TrainConfig:
     # the tab's place as a small part of its spread, below the PB-LSTM's input noise
     # (docs/learning.md, "The cloth's reach").
     layout_latent_weight: float = 0.0
+    # What the supervised latent numbers stand for: "place" (the two above) or
+    # "place_and_grasp_offset" (cloth episodes: also three numbers for the tab's offset
+    # from the grasping hand's grasp point on each frame, learning/probe.py GraspOffsets,
+    # squashed as 0.95 tanh(d / 10 cm)). The place says where the reach must go; the
+    # offset is what the demonstrator servoes on at the tab (VisualServo), seen in the
+    # image with the hand and the tab in one view, while the place must be read through a
+    # head camera that moves with the hands.
+    layout_latent_target: str = "place"
 
     # Normalization: per-dimension std floor (after wrench scaling), for constant dims.
     std_floor: float = 1e-2

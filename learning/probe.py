@@ -57,6 +57,67 @@ def ObjectPose(episode: Episode) -> np.ndarray:
     return np.array([X.translation()[0], X.translation()[1], RollPitchYaw(X.rotation()).yaw_angle()])
 
 
+def GraspOffsets(episode: Episode) -> np.ndarray:
+    """(T, 3) world offset (m) of the cloth's grasp tab from the grasping hand's grasp
+    point (diagrams/grasp.py GRASP_POINT) at each frame of a cloth episode; NaN where it
+    is not known.
+
+    The episode holds no base pose, but the cloth task stands on both feet throughout: the
+    hand's place comes from the measured joints by forward kinematics from the left foot,
+    welded where it starts on the layout (TaskLayoutOf). The tab's place is where it lay
+    when the hand caught it: the grasp point at the first grasp event plus the recorded
+    offset there (``grasp_closed_offset_m``), since the draped tab is still until then and
+    the layout's rest place is only the demonstrator's first aim (mm to 2 cm off). From
+    the grasp to the release the tab is welded at the grasp point (offset 0); after the
+    release, NaN. An episode whose hand never caught the tab gets the offset from the
+    layout's rest place on every frame."""
+    from pydrake.multibody.plant import MultibodyPlant
+    from wbil.diagrams.grasp import GRASP_POINT
+    from wbil.diagrams.scenario import LoadScenario
+    from wbil.diagrams.station import MakeStation
+    from wbil.diagrams.teleop import TaskLayoutOf
+    from wbil.models.jaxon import END_EFFECTOR_FRAMES, JOINT_NAMES, AddJaxon
+
+    name = episode.metadata.scenario or episode.metadata.task
+    scenario = LoadScenario(name)
+    cloth = [o for o in scenario.objects if o.kind == "cloth" and o.options.get("grasp_hand")]
+    if not cloth:
+        raise ValueError(f"scenario {scenario.name!r} has no cloth with a grasp hand: no grasp offset to supervise")
+    if tuple(episode.joint_names) != tuple(JOINT_NAMES):
+        raise ValueError("the grasp offset needs the whole-body joint order of the episode")
+    _, info = MakeStation(scenario, seed=episode.metadata.seed)
+    layout = TaskLayoutOf(info)
+    plant = MultibodyPlant(0.0)
+    robot = AddJaxon(plant)
+    foot = plant.GetFrameByName(END_EFFECTOR_FRAMES["left_foot"], robot)
+    plant.WeldFrames(plant.world_frame(), foot, layout.X_WEndEffector["left_foot"])
+    plant.Finalize()
+    context = plant.CreateDefaultContext()
+    joints = [plant.GetJointByName(joint, robot) for joint in JOINT_NAMES]
+    hand = plant.GetFrameByName(END_EFFECTOR_FRAMES[f"{cloth[0].options['grasp_hand']}_hand"], robot)
+
+    def GraspPoint(q):
+        for joint, value in zip(joints, q, strict=True):
+            joint.set_angle(context, float(value))
+        return hand.CalcPoseInWorld(context) @ GRASP_POINT
+
+    points = np.array([GraspPoint(q) for q in np.asarray(episode.q_measured, dtype=float)])
+    events = episode.metrics.get("grasp_events") or []
+    grasps = [float(e[0]) for e in events if e[1] == "grasp"]
+    offset_at_grasp = episode.metrics.get("grasp_closed_offset_m")
+    offsets = np.full(points.shape, np.nan)
+    if not grasps or offset_at_grasp is None:
+        return layout.objects["cloth_grasp_tab"].translation() - points
+    time = np.asarray(episode.time, dtype=float)
+    grasp = min(int(np.searchsorted(time, grasps[0])), len(time) - 1)
+    p_tab = points[grasp] + np.asarray(offset_at_grasp, dtype=float)
+    offsets[:grasp] = p_tab - points[:grasp]
+    releases = [float(e[0]) for e in events if e[1] == "release" and float(e[0]) >= grasps[0]]
+    release = int(np.searchsorted(time, releases[0])) if releases else len(time)
+    offsets[grasp:release] = 0.0
+    return offsets
+
+
 def ProbeLatent(run_dir: str | os.PathLike, data_dir: str | os.PathLike, fractions=PROBE_FRACTIONS) -> dict:
     """The probe of run ``run_dir``'s autoencoder on the training demonstrations of
     ``data_dir``. Returns {"num_episodes", "truth_std": {x_cm, y_cm, yaw_deg}, "frames":

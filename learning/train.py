@@ -157,9 +157,10 @@ def TrainAutoEncoder(
     """Trains an AutoEncoder on (N, 96, 128, 3) uint8 ``frames`` (only those at ``indices``
     if given) with Adam on the pixel MSE.
 
-    With ``layout`` ((N, LAYOUT_DIMS) targets of each frame, LayoutTargets) and
-    ``config.layout_latent_weight`` > 0, the loss adds that weight times the MSE of the
-    first LAYOUT_DIMS latent numbers against them.
+    With ``layout`` ((N, D) targets of each frame, LayoutTargets; D =
+    LayoutTargetDims(config.layout_latent_target)) and ``config.layout_latent_weight`` >
+    0, the loss adds that weight times the MSE of the first D latent numbers against
+    them, over the targets that are finite (NaN: not known, unsupervised).
     Each epoch draws ``config.autoencoder_frames_per_epoch`` frames at random (0: all).
     Returns the model (eval mode) and {"train_loss", "validation_loss" (pixel MSE per
     epoch), "epochs", "seconds"} (and "layout_loss", the layout term's unweighted MSE per
@@ -174,9 +175,12 @@ def TrainAutoEncoder(
     pool = torch.as_tensor(np.arange(len(frames)) if indices is None else np.asarray(indices), dtype=torch.long)
     per_epoch = min(config.autoencoder_frames_per_epoch or len(pool), len(pool))
     supervised = layout is not None and config.layout_latent_weight > 0
-    if supervised and layout.shape != (len(frames), LAYOUT_DIMS):
-        raise ValueError(f"layout targets of shape {layout.shape}, expected ({len(frames)}, {LAYOUT_DIMS})")
-    layout_tensor = torch.as_tensor(layout, dtype=torch.float32) if supervised else None
+    dims = LayoutTargetDims(config.layout_latent_target)
+    if supervised and layout.shape != (len(frames), dims):
+        raise ValueError(f"layout targets of shape {layout.shape}, expected ({len(frames)}, {dims})")
+    if supervised:
+        known = torch.as_tensor(np.isfinite(layout))
+        layout_tensor = torch.nan_to_num(torch.as_tensor(layout, dtype=torch.float32))
     history = {"train_loss": [], "validation_loss": [], "epochs": 0}
     if supervised:
         history["layout_loss"] = []
@@ -192,7 +196,9 @@ def TrainAutoEncoder(
             pixel_loss = torch.nn.functional.mse_loss(reconstruction, images)
             loss = pixel_loss
             if supervised:
-                layout_loss = torch.nn.functional.mse_loss(latent[:, :LAYOUT_DIMS], layout_tensor[batch])
+                mask = known[batch]
+                squared = (latent[:, :dims] - layout_tensor[batch]) ** 2 * mask
+                layout_loss = squared.sum() / mask.sum().clamp(min=1)
                 loss = loss + config.layout_latent_weight * layout_loss
                 layout_total += layout_loss.item() * len(images)
             optimizer.zero_grad()
@@ -220,22 +226,42 @@ def TrainAutoEncoder(
 LAYOUT_DIMS = 2
 # Largest standardized layout target: the conv latent is a tanh, bounded by 1.
 _LAYOUT_CLIP = 0.95
+# The grasp offset's length scale (m, TrainConfig.layout_latent_target
+# "place_and_grasp_offset"): its supervised numbers are 0.95 tanh(d / L) per axis of the
+# tab's offset d from the grasp point, fine where the hand closes (1 cm: 0.095, 3 cm:
+# 0.28) and saturating on the way there (20 cm: 0.92).
+GRASP_OFFSET_SCALE_M = 0.10
 
 
-def LayoutTargets(episodes: list[Episode]) -> tuple[list[np.ndarray], dict]:
+def LayoutTargetDims(target: str) -> int:
+    """How many latent numbers a layout target supervises (TrainConfig.layout_latent_target)."""
+    from wbil.learning.config import LAYOUT_LATENT_TARGETS
+
+    if target not in LAYOUT_LATENT_TARGETS:
+        raise ValueError(f"layout_latent_target {target!r} is not one of {', '.join(LAYOUT_LATENT_TARGETS)}")
+    return LAYOUT_DIMS + (3 if target == "place_and_grasp_offset" else 0)
+
+
+def LayoutTargets(episodes: list[Episode], target: str = "place") -> tuple[list[np.ndarray], dict]:
     """The layout supervision's targets (TrainConfig.layout_latent_weight): per episode,
     each frame's (x, y) of the first object of its scenario on its seed's layout
     (probe.ObjectPose), standardized over these episodes to (xy - mean) / (2 std) and
-    clipped to +-0.95. Returns the per-episode (T, 2) targets and {"mean_m", "scale_m"}
-    (xy = mean + scale * target)."""
-    from wbil.learning.probe import ObjectPose
+    clipped to +-0.95. With ``target`` "place_and_grasp_offset" three more numbers per
+    frame: 0.95 tanh(d / GRASP_OFFSET_SCALE_M) of the cloth tab's offset d from the hand's
+    grasp point (probe.GraspOffsets; NaN where not known, unsupervised). Returns the
+    per-episode (T, LayoutTargetDims(target)) targets and {"target", "mean_m", "scale_m"}
+    (xy = mean + scale * target) plus "grasp_offset_scale_m" with the offset."""
+    from wbil.learning.probe import GraspOffsets, ObjectPose
 
+    dims = LayoutTargetDims(target)
     if len(episodes) < 2:
         raise ValueError("the layout supervision needs at least 2 episodes")
-    places = []
+    places, offsets = [], []
     for episode in episodes:
         try:
             places.append(ObjectPose(episode)[:LAYOUT_DIMS])
+            if dims > LAYOUT_DIMS:
+                offsets.append(GraspOffsets(episode))
         except (ValueError, KeyError, FileNotFoundError) as e:
             raise ValueError(
                 f"the layout supervision needs each episode's scenario and its objects: "
@@ -246,7 +272,20 @@ def LayoutTargets(episodes: list[Episode]) -> tuple[list[np.ndarray], dict]:
     scale = 2.0 * np.maximum(places.std(axis=0), 1e-3)  # a layout that does not vary: targets 0
     targets = np.clip((places - mean) / scale, -_LAYOUT_CLIP, _LAYOUT_CLIP).astype(np.float32)
     per_episode = [np.tile(t, (len(e), 1)) for e, t in zip(episodes, targets, strict=True)]
-    return per_episode, {"mean_m": mean.tolist(), "scale_m": scale.tolist()}
+    scaling = {"target": target, "mean_m": mean.tolist(), "scale_m": scale.tolist()}
+    if dims > LAYOUT_DIMS:
+        per_episode = [
+            np.hstack([t, _LAYOUT_CLIP * np.tanh(d / GRASP_OFFSET_SCALE_M)]).astype(np.float32)
+            for t, d in zip(per_episode, offsets, strict=True)
+        ]
+        scaling["grasp_offset_scale_m"] = GRASP_OFFSET_SCALE_M
+    return per_episode, scaling
+
+
+def GraspOffsetFromLatent(values: np.ndarray) -> np.ndarray:
+    """The grasp offset (m) that supervised latent numbers stand for (LayoutTargets' inverse)."""
+    ratio = np.clip(np.asarray(values, dtype=float) / _LAYOUT_CLIP, -0.999, 0.999)
+    return GRASP_OFFSET_SCALE_M * np.arctanh(ratio)
 
 
 @torch.no_grad()
@@ -705,6 +744,12 @@ def Train(data_dir, out_dir: str | os.PathLike, config: TrainConfig | None = Non
     ``out_dir``. Returns the summary (also ``train_summary.json``)."""
     config = config or TrainConfig()
     CommandHoldDims(config.command_hold_joints, len(JOINT_NAMES))  # a bad name fails before the work
+    supervised_dims = LayoutTargetDims(config.layout_latent_target)
+    if supervised_dims > config.autoencoder.latent_dim:
+        raise ValueError(
+            f"layout_latent_target {config.layout_latent_target!r} supervises {supervised_dims} latent numbers; "
+            f"the latent has {config.autoencoder.latent_dim}"
+        )
     threads = torch.get_num_threads()
     torch.set_num_threads(config.num_threads)
     try:
@@ -736,7 +781,7 @@ def _Train(data_dirs: list[Path], out_dir: Path, config: TrainConfig, progress: 
         in_training[offsets[k] : offsets[k + 1]] = False
     layout, layout_scaling = None, None
     if config.layout_latent_weight > 0:
-        per_episode, layout_scaling = LayoutTargets(episodes)
+        per_episode, layout_scaling = LayoutTargets(episodes, config.layout_latent_target)
         layout = np.concatenate(per_episode)
     ae_budget = max(1.0, config.autoencoder_budget_share * config.time_budget_s - (time.monotonic() - start))
     autoencoder, ae_history = TrainAutoEncoder(
@@ -752,7 +797,7 @@ def _Train(data_dirs: list[Path], out_dir: Path, config: TrainConfig, progress: 
         # How well the supervised numbers give the place, in cm, on the training episodes'
         # frames and on the held-out ones (never trained on).
         scale = np.array(layout_scaling["scale_m"])
-        error_cm = 100.0 * (all_latents[:, :LAYOUT_DIMS] - layout) * scale
+        error_cm = 100.0 * (all_latents[:, :LAYOUT_DIMS] - layout[:, :LAYOUT_DIMS]) * scale
         layout_summary = {
             **layout_scaling,
             "weight": config.layout_latent_weight,
@@ -763,6 +808,18 @@ def _Train(data_dirs: list[Path], out_dir: Path, config: TrainConfig, progress: 
             "spread_cm": (100.0 * scale / 2.0).tolist(),
             "loss": ae_history["layout_loss"],
         }
+        if layout.shape[1] > LAYOUT_DIMS:
+            # The grasp offset where the hand closes: per axis, on the frames whose tab lies
+            # within 5 cm of the grasp point on every axis (cm; NaN: no such frame).
+            true = GraspOffsetFromLatent(layout[:, LAYOUT_DIMS:])
+            error = 100.0 * (GraspOffsetFromLatent(all_latents[:, LAYOUT_DIMS : layout.shape[1]]) - true)
+            near = np.all(np.abs(true) < 0.05, axis=1)
+
+            def NearRms(rows):
+                return np.sqrt(np.mean(error[rows & near] ** 2, axis=0)).tolist() if (rows & near).any() else None
+
+            layout_summary["grasp_offset_near_train_rms_cm"] = NearRms(in_training)
+            layout_summary["grasp_offset_near_validation_rms_cm"] = NearRms(~in_training)
     states, commands = StatesAndCommands(episodes, latents, config)
     state_normalizer = Normalizer.Fit(np.concatenate(states), config.std_floor)
     command_normalizer = Normalizer.Fit(np.concatenate(commands), config.std_floor)

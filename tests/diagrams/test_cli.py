@@ -174,6 +174,7 @@ def test_probe_and_train_options_give_clear_errors(tmp_path):
         ("--state-loss-weight", "nan", "--state-loss-weight nan must be a finite number >= 0"),
         ("--layout-latent", "-1", "--layout-latent -1.0 must be a finite number >= 0"),
         ("--command-hold-joints", "arms", "--command-hold-joints 'arms' is not one of all, hands"),
+        ("--layout-latent-target", "hand", "--layout-latent-target 'hand' is not one of place, place_and_grasp"),
     ):
         result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), option, value)
         assert result.returncode == 2, result
@@ -223,9 +224,15 @@ def test_train_takes_the_tasks_training_settings_from_the_demonstrations_scenari
     # A scenario file's training block may also say which joints the hold holds.
     hands = tmp_path / "hands.scenario.yaml"
     hands.write_text(
-        "name: hands\ntraining: {command_hold: 1.0, command_hold_joints: hands, layout_latent_weight: 0.05}\n"
+        "name: hands\ntraining: {command_hold: 1.0, command_hold_joints: hands, layout_latent_weight: 0.05,\n"
+        "  layout_latent_target: place_and_grasp_offset}\n"
     )
-    settings = {"command_hold": 1.0, "command_hold_joints": "hands", "layout_latent_weight": 0.05}
+    settings = {
+        "command_hold": 1.0,
+        "command_hold_joints": "hands",
+        "layout_latent_weight": 0.05,
+        "layout_latent_target": "place_and_grasp_offset",
+    }
     assert TaskTrainingSettings([Data("hands", [str(hands)])]) == (settings, [str(hands)])
 
 

@@ -76,6 +76,11 @@ def test_controller_opg_settings_are_checked():
     for bad in ("-0.1", ".nan"):
         with pytest.raises(ScenarioError, match=r"training\.layout_latent_weight"):
             LoadScenarioFromString(f"training: {{layout_latent_weight: {bad}}}")
+    target = LoadScenarioFromString("training: {layout_latent_target: place_and_grasp_offset}").training
+    assert target.layout_latent_target == "place_and_grasp_offset"
+    assert LoadScenarioFromString("name: x").training.layout_latent_target is None
+    with pytest.raises(ScenarioError, match=r"training\.layout_latent_target.*'hand' is not one of"):
+        LoadScenarioFromString("training: {layout_latent_target: hand}")
     with pytest.raises(ScenarioError, match=r"controller\.opg_joint_limits\.KNEE': unknown joint"):
         LoadScenarioFromString("controller: {opg_joint_limits: {KNEE: [0.25, 1.0]}}")
     with pytest.raises(ScenarioError, match=r"controller\.opg_joint_limits\.RLEG_JOINT3"):

@@ -52,3 +52,50 @@ def test_probe_reports_each_frame(tmp_path):
         assert set(frame["loo_rms"]) == {"x_cm", "y_cm", "yaw_deg"}
         assert all(np.isfinite(v) and v >= 0 for v in frame["loo_rms"].values())
     assert all(v > 0 for v in result["truth_std"].values())
+
+
+def _ClothEpisode(seed, length=12):
+    """A synthetic episode on the cloth scenario whose measured joints start at the
+    station's initial posture and whose right shoulder then turns (the hand moves)."""
+    from wbil.diagrams.scenario import LoadScenario
+    from wbil.diagrams.station import InitialJointPositions, MakeStation
+    from wbil.models.jaxon import JOINT_NAMES
+
+    _, info = MakeStation(LoadScenario("cloth"), seed=seed)
+    episode = MakeSyntheticEpisode(length=length, seed=seed, task="cloth")
+    episode.metadata.scenario = "cloth"
+    q = np.tile(InitialJointPositions(info), (length, 1))
+    q[:, JOINT_NAMES.index("RARM_JOINT1")] -= np.linspace(0.0, 0.4, length)
+    episode.q_measured = q.astype(np.float32)
+    return episode, info
+
+
+def test_grasp_offsets_are_the_tab_from_the_grasp_point_by_kinematics_from_the_standing_foot():
+    from wbil.diagrams.grasp import GRASP_POINT
+    from wbil.diagrams.teleop import TaskLayoutOf
+    from wbil.learning.probe import GraspOffsets
+
+    episode, info = _ClothEpisode(seed=3)
+    layout = TaskLayoutOf(info)
+    # No grasp: the offset from the layout's rest place. At the initial posture, the
+    # kinematics from the welded left foot put the hand where the floating-base station
+    # has it.
+    offsets = GraspOffsets(episode)
+    p_tab = layout.objects["cloth_grasp_tab"].translation()
+    np.testing.assert_allclose(offsets[0], p_tab - layout.X_WEndEffector["right_hand"] @ GRASP_POINT, atol=1e-6)
+    assert np.linalg.norm(offsets[-1] - offsets[0]) > 0.05  # the hand moved
+    # Caught at frame 6 (0.1 s frames) 1 cm from the tab, released at frame 9: before the
+    # grasp the offset from where the tab lay then, welded until the release, unknown after.
+    t = episode.time
+    episode.metrics = {
+        "grasp_events": [[float(t[6]), "grasp", 0.014], [float(t[9]), "release", 0.0]],
+        "grasp_closed_offset_m": [0.01, 0.0, -0.01],
+    }
+    caught = GraspOffsets(episode)
+    np.testing.assert_allclose(caught[6 - 1] + (offsets[6] - offsets[6 - 1]), [0.01, 0.0, -0.01], atol=1e-9)
+    np.testing.assert_allclose(caught[:6] - caught[0], offsets[:6] - offsets[0], atol=1e-9)  # a fixed tab
+    assert np.all(caught[6:9] == 0.0) and np.all(np.isnan(caught[9:]))
+    box = MakeSyntheticEpisode(length=3, seed=1)
+    box.metadata.scenario = "box_lift"
+    with pytest.raises(ValueError, match="'box_lift' has no cloth with a grasp hand"):
+        GraspOffsets(box)

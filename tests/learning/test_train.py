@@ -689,6 +689,68 @@ def test_layout_targets_are_each_episodes_object_place_standardized():
         LayoutTargets([episodes[0], no_objects])
 
 
+def _CaughtClothEpisodes(count, length=8):
+    """Synthetic episodes on the cloth scenario whose hand caught the tab at frame 4."""
+    episodes = []
+    for seed in range(count):
+        episode = MakeSyntheticEpisode(length=length, seed=seed, task="cloth")
+        episode.metadata.scenario = "cloth"
+        episode.metrics = {
+            "grasp_events": [[float(episode.time[4]), "grasp", 0.013]],
+            "grasp_closed_offset_m": [0.005, 0.0, -0.012],
+        }
+        episodes.append(episode)
+    return episodes
+
+
+def test_layout_targets_with_the_grasp_offset_add_each_frames_squashed_offset_from_the_tab():
+    from wbil.learning.probe import GraspOffsets
+    from wbil.learning.train import GraspOffsetFromLatent, LayoutTargetDims, LayoutTargets
+
+    episodes = _CaughtClothEpisodes(3)
+    targets, scaling = LayoutTargets(episodes, "place_and_grasp_offset")
+    place, _ = LayoutTargets(episodes)
+    assert LayoutTargetDims("place") == 2 and LayoutTargetDims("place_and_grasp_offset") == 5
+    assert [t.shape for t in targets] == [(8, 5)] * 3
+    assert scaling["target"] == "place_and_grasp_offset" and scaling["grasp_offset_scale_m"] == 0.1
+    for target, xy, episode in zip(targets, place, episodes, strict=True):
+        np.testing.assert_array_equal(target[:, :2], xy)  # the place as before
+        offsets = GraspOffsets(episode)
+        assert np.all(offsets[4:] == 0.0)  # held from the catch on
+        within = np.abs(offsets) < 0.3  # where 0.95 tanh(d / 0.1) is not saturated
+        np.testing.assert_allclose(GraspOffsetFromLatent(target[:, 2:])[within], offsets[within], atol=1e-5)
+    np.testing.assert_allclose(GraspOffsetFromLatent(np.array([0.95 * np.tanh(0.1)])), [0.01])  # 1 cm: 0.095
+    assert abs(float(targets[0][3, 2]) - 0.95 * np.tanh(float(GraspOffsets(episodes[0])[3, 0]) / 0.1)) < 1e-6
+    with pytest.raises(ValueError, match="'hand' is not one of"):
+        LayoutTargets(episodes, "hand")
+    box = [MakeSyntheticEpisode(length=3, seed=k) for k in range(2)]
+    for episode in box:
+        episode.metadata.scenario = "box_lift"
+    assert LayoutTargets(box)[0][0].shape == (3, 2)
+    with pytest.raises(ValueError, match="seed 0.*no cloth with a grasp hand"):
+        LayoutTargets(box, "place_and_grasp_offset")
+
+
+def test_layout_supervision_leaves_unknown_targets_out_of_the_loss():
+    """The offset after the release is NaN: the loss is the MSE over the known targets
+    only, so it stays finite and still falls."""
+    from wbil.learning.train import TrainAutoEncoder
+
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(1)
+    frames = rng.integers(0, 255, size=(64, 32, 48, 3), dtype=np.uint8)
+    targets = np.tile(rng.uniform(-0.5, 0.5, size=(64, 1)), (1, 5)).astype(np.float32)
+    targets[32:, 2:] = np.nan
+    config = _SmallConfig(seed=0, autoencoder_epochs=8, autoencoder_batch=16, layout_latent_weight=1.0)
+    config.layout_latent_target = "place_and_grasp_offset"
+    config.autoencoder.image_height, config.autoencoder.image_width = 32, 48
+    _, history = TrainAutoEncoder(frames, config, progress=False, layout=targets)
+    assert np.all(np.isfinite(history["layout_loss"]))
+    assert history["layout_loss"][-1] < 0.5 * history["layout_loss"][0]
+    with pytest.raises(ValueError, match=r"expected \(64, 5\)"):
+        TrainAutoEncoder(frames, config, progress=False, layout=targets[:, :2])
+
+
 def test_layout_supervision_ties_the_first_two_latent_numbers_to_the_place():
     """Frames of a bright square whose image position is the layout: with the supervision
     the first two latent numbers give the place on frames never trained on; the pixel
@@ -735,3 +797,22 @@ def test_train_with_the_layout_supervision_reports_how_well_the_latent_gives_the
     assert summary["config"]["layout_latent_weight"] == 0.05
     plain = Train(data, tmp_path / "plain", dataclasses.replace(config, layout_latent_weight=0.0), progress=False)
     assert plain["autoencoder"]["layout_latent"] is None
+
+
+def test_train_with_the_grasp_offset_reports_how_well_the_latent_gives_it_near_the_tab(tmp_path):
+    data = tmp_path / "data"
+    for episode in _CaughtClothEpisodes(4, length=20):
+        WriteEpisode(data, episode)
+    config = _SmallConfig(
+        autoencoder_epochs=2, epochs=2, batch=4, seq_length=10, layout_latent_weight=0.05, figures=False
+    )
+    config.layout_latent_target = "place_and_grasp_offset"
+    summary = Train(data, tmp_path / "run", config, progress=False)
+    layout = summary["autoencoder"]["layout_latent"]
+    assert layout["target"] == summary["config"]["layout_latent_target"] == "place_and_grasp_offset"
+    assert len(layout["train_rms_cm"]) == 2  # the place
+    near = layout["grasp_offset_near_train_rms_cm"]  # the frames from the catch on
+    assert len(near) == 3 and all(np.isfinite(near))
+    with pytest.raises(ValueError, match="supervises 5 latent numbers; the latent has 4"):
+        bad = dataclasses.replace(config, autoencoder=dataclasses.replace(config.autoencoder, latent_dim=4))
+        Train(data, tmp_path / "bad", bad, progress=False)
