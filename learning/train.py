@@ -331,6 +331,11 @@ def PadIdleEnd(
     )
 
 
+# The least range (rad) over an episode of a finger command that StopSteps' closed_only
+# counts as opening and closing.
+CLOSED_FINGER_RANGE_RAD = 0.1
+
+
 def StopSteps(episodes: list[Episode], idle_end_steps: int = 0, closed_only: bool = False) -> list[np.ndarray]:
     """Per episode, a bool per step (and per ``idle_end_steps`` padded step, never a stop):
     True from the first to the last still step of each stop of its command
@@ -351,20 +356,15 @@ def StopSteps(episodes: list[Episode], idle_end_steps: int = 0, closed_only: boo
                     f"the stops with the fingers closed need the whole-body command ({len(JOINT_NAMES)} joints), "
                     f"got {q.shape[1]}"
                 )
+            if closed_only:
+                low, high = q[:, fingers].min(axis=0), q[:, fingers].max(axis=0)
+                moves = high - low >= CLOSED_FINGER_RANGE_RAD
             for stop in FindStops(q, period):
-                if closed_only:
-                    low, high = q[:, fingers].min(axis=0), q[:, fingers].max(axis=0)
-                    closed = (high - low >= CLOSED_FINGER_RANGE_RAD) & (q[stop.start, fingers] > 0.5 * (low + high))
-                    if not closed.any():
-                        continue
+                if closed_only and not (moves & (q[stop.start, fingers] > 0.5 * (low + high))).any():
+                    continue
                 at_stop[stop.start : stop.end + 1] = True
         flags.append(at_stop)
     return flags
-
-
-# The least range (rad) over an episode of a finger command that StopSteps' closed_only
-# counts as opening and closing.
-CLOSED_FINGER_RANGE_RAD = 0.1
 
 
 def InputCommands(episodes: list[Episode]) -> list[np.ndarray] | None:
