@@ -276,6 +276,11 @@ def train(
         ..., help="episode folder (wbil collect --out); repeat to train on several (demonstrations, DAgger rounds)"
     ),
     out: str = typer.Option(..., help="run folder for checkpoints, loss curves and plots"),
+    autoencoder_data: list[str] | None = typer.Option(  # noqa: B008
+        None,
+        help="episode folder whose frames only the autoencoder trains on (e.g. a policy's runs, wbil eval "
+        "--record, on seeds away from the test seeds; falls left out); repeat for several",
+    ),
     budget: float | None = typer.Option(None, help="wall-clock budget in seconds (default: the config's)"),
     epochs: int | None = typer.Option(None, help="PB-LSTM epochs (default: the config's)"),
     seed: int = typer.Option(0, help="training seed"),
@@ -411,7 +416,7 @@ def train(
             err=True,
         )
     try:
-        summary = Train(data, out, config, progress=not as_json)
+        summary = Train(data, out, config, progress=not as_json, autoencoder_data=autoencoder_data or None)
     except (EpisodeError, ValueError, FileNotFoundError) as e:
         _Fail(str(e))
     _PrintResult(summary if as_json else {k: v for k, v in summary.items() if not isinstance(v, dict | list)}, as_json)

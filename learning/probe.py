@@ -105,9 +105,9 @@ def GraspOffsets(episode: Episode) -> np.ndarray:
     events = episode.metrics.get("grasp_events") or []
     grasps = [float(e[0]) for e in events if e[1] == "grasp"]
     offset_at_grasp = episode.metrics.get("grasp_closed_offset_m")
-    offsets = np.full(points.shape, np.nan)
     if not grasps or offset_at_grasp is None:
         return layout.objects["cloth_grasp_tab"].translation() - points
+    offsets = np.full(points.shape, np.nan)
     time = np.asarray(episode.time, dtype=float)
     grasp = min(int(np.searchsorted(time, grasps[0])), len(time) - 1)
     p_tab = points[grasp] + np.asarray(offset_at_grasp, dtype=float)

@@ -145,6 +145,32 @@ def LoadTrainingEpisodes(data_dir, config: TrainConfig) -> tuple[list[Episode], 
     return episodes, names
 
 
+def LoadAutoEncoderEpisodes(data_dir, config: TrainConfig) -> tuple[list[Episode], list[str]]:
+    """The episodes of ``data_dir`` (a folder or a list of folders) that only the
+    autoencoder trains on (``Train(..., autoencoder_data=)``): every readable episode in
+    which the robot did not fall, whatever its outcome or operator, e.g. the recorded
+    runs of a policy on seeded layouts (``wbil eval --record``). Their images show the
+    scene as the policy's own motions leave it, and the layout supervision knows their
+    layout from the seed. Names as LoadTrainingEpisodes'."""
+    dirs = _DataDirs(data_dir)
+    episodes, names = [], []
+    for directory in dirs:
+        for path in ListEpisodes(directory, successful_only=False, strict=not config.skip_invalid_episodes):
+            try:
+                if LoadEpisode(path, images=False).fell:
+                    continue
+                episode = LoadEpisode(path)
+            except EpisodeError:
+                if not config.skip_invalid_episodes:
+                    raise
+                continue
+            episodes.append(episode)
+            names.append(f"{directory.name}/{path.name}")
+    if not episodes:
+        raise ValueError(f"no episodes without a fall in {', '.join(str(d) for d in dirs)} (autoencoder data)")
+    return episodes, names
+
+
 def TrainAutoEncoder(
     frames: np.ndarray,
     config: TrainConfig,
@@ -242,7 +268,9 @@ def LayoutTargetDims(target: str) -> int:
     return LAYOUT_DIMS + (3 if target == "place_and_grasp_offset" else 0)
 
 
-def LayoutTargets(episodes: list[Episode], target: str = "place") -> tuple[list[np.ndarray], dict]:
+def LayoutTargets(
+    episodes: list[Episode], target: str = "place", scaling_from: int | None = None
+) -> tuple[list[np.ndarray], dict]:
     """The layout supervision's targets (TrainConfig.layout_latent_weight): per episode,
     each frame's (x, y) of the first object of its scenario on its seed's layout
     (probe.ObjectPose), standardized over these episodes to (xy - mean) / (2 std) and
@@ -250,7 +278,9 @@ def LayoutTargets(episodes: list[Episode], target: str = "place") -> tuple[list[
     frame: 0.95 tanh(d / GRASP_OFFSET_SCALE_M) of the cloth tab's offset d from the hand's
     grasp point (probe.GraspOffsets; NaN where not known, unsupervised). Returns the
     per-episode (T, LayoutTargetDims(target)) targets and {"target", "mean_m", "scale_m"}
-    (xy = mean + scale * target) plus "grasp_offset_scale_m" with the offset."""
+    (xy = mean + scale * target) plus "grasp_offset_scale_m" with the offset. The mean and
+    std come from the first ``scaling_from`` episodes (default: all), e.g. the
+    demonstrations ahead of autoencoder-only episodes."""
     from wbil.learning.probe import GraspOffsets, ObjectPose
 
     dims = LayoutTargetDims(target)
@@ -268,8 +298,11 @@ def LayoutTargets(episodes: list[Episode], target: str = "place") -> tuple[list[
                 f"episode of seed {episode.metadata.seed} ({episode.metadata.scenario or episode.metadata.task!r}): {e}"
             ) from e
     places = np.array(places)
-    mean = places.mean(axis=0)
-    scale = 2.0 * np.maximum(places.std(axis=0), 1e-3)  # a layout that does not vary: targets 0
+    fit = places[: len(places) if scaling_from is None else scaling_from]
+    if len(fit) < 2:
+        raise ValueError("the layout supervision's scaling needs at least 2 episodes")
+    mean = fit.mean(axis=0)
+    scale = 2.0 * np.maximum(fit.std(axis=0), 1e-3)  # a layout that does not vary: targets 0
     targets = np.clip((places - mean) / scale, -_LAYOUT_CLIP, _LAYOUT_CLIP).astype(np.float32)
     per_episode = [np.tile(t, (len(e), 1)) for e, t in zip(episodes, targets, strict=True)]
     scaling = {"target": target, "mean_m": mean.tolist(), "scale_m": scale.tolist()}
@@ -738,10 +771,22 @@ def TeacherForcedMse(model: PBLSTM, sequences: Sequences) -> float:
     return float(loss)
 
 
-def Train(data_dir, out_dir: str | os.PathLike, config: TrainConfig | None = None, progress: bool = True) -> dict:
+def Train(
+    data_dir,
+    out_dir: str | os.PathLike,
+    config: TrainConfig | None = None,
+    progress: bool = True,
+    autoencoder_data=None,
+) -> dict:
     """Trains the autoencoder and the PB-LSTM on the training episodes of ``data_dir`` (a
     folder or a list of folders; LoadTrainingEpisodes) and writes the run folder
-    ``out_dir``. Returns the summary (also ``train_summary.json``)."""
+    ``out_dir``. Returns the summary (also ``train_summary.json``).
+
+    ``autoencoder_data`` (a folder or a list of folders; LoadAutoEncoderEpisodes): more
+    episodes whose frames the autoencoder trains on too (pixels, and the layout
+    supervision from their seeds' layouts, scaled as the training episodes'), and the
+    PB-LSTM not: e.g. a policy's recorded runs on layouts away from the test seeds, so
+    that the latent is also right on the scenes the policy's own motions make."""
     config = config or TrainConfig()
     CommandHoldDims(config.command_hold_joints, len(JOINT_NAMES))  # a bad name fails before the work
     supervised_dims = LayoutTargetDims(config.layout_latent_target)
@@ -753,12 +798,15 @@ def Train(data_dir, out_dir: str | os.PathLike, config: TrainConfig | None = Non
     threads = torch.get_num_threads()
     torch.set_num_threads(config.num_threads)
     try:
-        return _Train(_DataDirs(data_dir), Path(out_dir), config, progress)
+        extra = None if autoencoder_data is None else _DataDirs(autoencoder_data)
+        return _Train(_DataDirs(data_dir), Path(out_dir), config, progress, extra)
     finally:
         torch.set_num_threads(threads)
 
 
-def _Train(data_dirs: list[Path], out_dir: Path, config: TrainConfig, progress: bool) -> dict:
+def _Train(
+    data_dirs: list[Path], out_dir: Path, config: TrainConfig, progress: bool, ae_dirs: list[Path] | None = None
+) -> dict:
     start = time.monotonic()
     budget_end = start + config.time_budget_s
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -767,10 +815,13 @@ def _Train(data_dirs: list[Path], out_dir: Path, config: TrainConfig, progress: 
     timings = {}
 
     episodes, names = LoadTrainingEpisodes(data_dirs, config)
-    frames = np.concatenate([e.image for e in episodes])
-    offsets = np.cumsum([0] + [len(e) for e in episodes])
-    for k, episode in enumerate(episodes):
+    ae_episodes, ae_names = LoadAutoEncoderEpisodes(ae_dirs, config) if ae_dirs else ([], [])
+    # The training episodes' frames first, then the autoencoder-only ones'.
+    frames = np.concatenate([e.image for e in episodes + ae_episodes])
+    offsets = np.cumsum([0] + [len(e) for e in episodes + ae_episodes])
+    for k, episode in enumerate(episodes + ae_episodes):
         episode.image = frames[offsets[k] : offsets[k + 1]]  # one copy of the images in memory
+    num_frames = int(offsets[len(episodes)])  # the training episodes' frames
     timings["load_s"] = time.monotonic() - start
 
     # Hold out whole episodes to measure how the autoencoder does on unseen scenes (all
@@ -781,7 +832,9 @@ def _Train(data_dirs: list[Path], out_dir: Path, config: TrainConfig, progress: 
         in_training[offsets[k] : offsets[k + 1]] = False
     layout, layout_scaling = None, None
     if config.layout_latent_weight > 0:
-        per_episode, layout_scaling = LayoutTargets(episodes, config.layout_latent_target)
+        per_episode, layout_scaling = LayoutTargets(
+            episodes + ae_episodes, config.layout_latent_target, scaling_from=len(episodes)
+        )
         layout = np.concatenate(per_episode)
     ae_budget = max(1.0, config.autoencoder_budget_share * config.time_budget_s - (time.monotonic() - start))
     autoencoder, ae_history = TrainAutoEncoder(
@@ -795,15 +848,19 @@ def _Train(data_dirs: list[Path], out_dir: Path, config: TrainConfig, progress: 
     layout_summary = None
     if layout is not None:
         # How well the supervised numbers give the place, in cm, on the training episodes'
-        # frames and on the held-out ones (never trained on).
+        # frames, on the held-out ones (never trained on) and on the autoencoder-only ones.
         scale = np.array(layout_scaling["scale_m"])
         error_cm = 100.0 * (all_latents[:, :LAYOUT_DIMS] - layout[:, :LAYOUT_DIMS]) * scale
+        demo = np.arange(len(frames)) < num_frames
         layout_summary = {
             **layout_scaling,
             "weight": config.layout_latent_weight,
-            "train_rms_cm": np.sqrt(np.mean(error_cm[in_training] ** 2, axis=0)).tolist(),
+            "train_rms_cm": np.sqrt(np.mean(error_cm[in_training & demo] ** 2, axis=0)).tolist(),
             "validation_rms_cm": np.sqrt(np.mean(error_cm[~in_training] ** 2, axis=0)).tolist()
             if (~in_training).any()
+            else None,
+            "autoencoder_data_rms_cm": np.sqrt(np.mean(error_cm[~demo] ** 2, axis=0)).tolist()
+            if (~demo).any()
             else None,
             "spread_cm": (100.0 * scale / 2.0).tolist(),
             "loss": ae_history["layout_loss"],
@@ -818,8 +875,9 @@ def _Train(data_dirs: list[Path], out_dir: Path, config: TrainConfig, progress: 
             def NearRms(rows):
                 return np.sqrt(np.mean(error[rows & near] ** 2, axis=0)).tolist() if (rows & near).any() else None
 
-            layout_summary["grasp_offset_near_train_rms_cm"] = NearRms(in_training)
+            layout_summary["grasp_offset_near_train_rms_cm"] = NearRms(in_training & demo)
             layout_summary["grasp_offset_near_validation_rms_cm"] = NearRms(~in_training)
+            layout_summary["grasp_offset_near_autoencoder_data_rms_cm"] = NearRms(~demo)
     states, commands = StatesAndCommands(episodes, latents, config)
     state_normalizer = Normalizer.Fit(np.concatenate(states), config.std_floor)
     command_normalizer = Normalizer.Fit(np.concatenate(commands), config.std_floor)
@@ -874,7 +932,11 @@ def _Train(data_dirs: list[Path], out_dir: Path, config: TrainConfig, progress: 
         "out_dir": str(out_dir),
         "num_episodes": len(episodes),
         "num_corrective_episodes": sum(e.corrective for e in episodes),
-        "num_frames": int(len(frames)),
+        "num_frames": num_frames,
+        # The autoencoder-only episodes (Train's autoencoder_data; none: 0).
+        "autoencoder_data": [str(d) for d in ae_dirs] if ae_dirs else None,
+        "num_autoencoder_only_episodes": len(ae_episodes),
+        "num_autoencoder_frames": int(len(frames)),
         "episode_lengths": [len(e) for e in episodes],
         # Where the (trimmed) demonstrations start: the mean first joint command and its
         # mean time; an autonomous run holds that command until then (diagrams/autonomy.py).

@@ -192,6 +192,19 @@ def test_probe_and_train_options_give_clear_errors(tmp_path):
     assert "--stalls and --aim are two probes" in result.stderr and "Traceback" not in result.stderr
 
 
+def test_train_with_missing_autoencoder_data_is_a_clear_error(tmp_path):
+    from wbil.learning.episodes import WriteEpisode
+    from wbil.learning.synthetic import MakeSyntheticEpisode
+
+    for seed in range(2):
+        WriteEpisode(tmp_path / "demos", MakeSyntheticEpisode(length=5, seed=seed))
+    missing = str(tmp_path / "no_runs")
+    args = ("--data", str(tmp_path / "demos"), "--out", str(tmp_path / "r"), "--autoencoder-data", missing)
+    result = _Run("train", *args)
+    assert result.returncode == 2, result
+    assert missing in result.stderr and "Traceback" not in result.stderr
+
+
 def test_train_takes_the_tasks_training_settings_from_the_demonstrations_scenario(tmp_path):
     from wbil.diagrams.cli import TaskTrainingSettings
     from wbil.diagrams.scenario import LoadScenario

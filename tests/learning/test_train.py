@@ -816,3 +816,90 @@ def test_train_with_the_grasp_offset_reports_how_well_the_latent_gives_it_near_t
     with pytest.raises(ValueError, match="supervises 5 latent numbers; the latent has 4"):
         bad = dataclasses.replace(config, autoencoder=dataclasses.replace(config.autoencoder, latent_dim=4))
         Train(data, tmp_path / "bad", bad, progress=False)
+
+
+def test_autoencoder_episodes_are_every_episode_without_a_fall(tmp_path):
+    """Autoencoder-only data (a policy's recorded runs): failed runs count, falls do not."""
+    from wbil.learning.train import LoadAutoEncoderEpisodes
+
+    WriteEpisode(tmp_path / "runs", MakeSyntheticEpisode(length=6, seed=10))
+    WriteEpisode(tmp_path / "runs", MakeSyntheticEpisode(length=6, seed=11, success=False))
+    fell = MakeSyntheticEpisode(length=6, seed=12, success=False)
+    fell.fell = True
+    WriteEpisode(tmp_path / "runs", fell)
+    episodes, names = LoadAutoEncoderEpisodes(tmp_path / "runs", TrainConfig())
+    assert [e.metadata.seed for e in episodes] == [10, 11]
+    assert names == ["runs/episode_000000.h5", "runs/episode_000001.h5"]
+    assert all(e.image.shape == (6, 96, 128, 3) for e in episodes)  # with their frames
+    only_falls = tmp_path / "falls"
+    WriteEpisode(only_falls, fell)
+    with pytest.raises(ValueError, match="no episodes without a fall.*falls"):
+        LoadAutoEncoderEpisodes(only_falls, TrainConfig())
+
+
+def test_layout_targets_take_their_scaling_from_the_first_episodes():
+    from wbil.learning.train import LayoutTargets
+
+    episodes = []
+    for seed in range(6):
+        episode = MakeSyntheticEpisode(length=4, seed=seed)
+        episode.metadata.scenario = "box_lift"
+        episodes.append(episode)
+    alone, alone_scaling = LayoutTargets(episodes[:4])
+    together, scaling = LayoutTargets(episodes, scaling_from=4)
+    assert scaling == alone_scaling  # the last two episodes do not move the scaling
+    for a, b in zip(alone, together[:4], strict=True):
+        np.testing.assert_array_equal(a, b)
+    from wbil.learning.probe import ObjectPose
+
+    for episode, target in zip(episodes[4:], together[4:], strict=True):  # mapped the same way
+        expected = (ObjectPose(episode)[:2] - np.array(scaling["mean_m"])) / np.array(scaling["scale_m"])
+        np.testing.assert_allclose(target[0], np.clip(expected, -0.95, 0.95), atol=1e-6)
+    with pytest.raises(ValueError, match="scaling needs at least 2"):
+        LayoutTargets(episodes, scaling_from=1)
+
+
+def test_train_with_autoencoder_data_trains_the_autoencoder_on_its_frames_and_the_pblstm_not(tmp_path):
+    """The autoencoder-only episodes' frames (here a scene of another look: inverted colours)
+    are reconstructed better when they are in its training; the PB-LSTM, its PBs and the
+    frame count stay the demonstrations'; the layout summary reports the latent's place
+    error on them."""
+    from wbil.learning.checkpoint import LoadRun
+    from wbil.learning.train import ReconstructionLoss
+
+    demos, runs = tmp_path / "demos", tmp_path / "runs"
+    for seed in range(4):
+        episode = MakeSyntheticEpisode(length=20, seed=seed)
+        episode.metadata.scenario = "box_lift"
+        WriteEpisode(demos, episode)
+    extra = []
+    for seed in (20, 21):
+        episode = MakeSyntheticEpisode(length=20, seed=seed, success=False)
+        episode.metadata.scenario = "box_lift"
+        episode.image = (255 - episode.image).astype(np.uint8)
+        extra.append(episode.image)
+        WriteEpisode(runs, episode)
+    config = _SmallConfig(
+        autoencoder_epochs=30,
+        autoencoder_batch=8,
+        epochs=2,
+        batch=4,
+        seq_length=10,
+        layout_latent_weight=0.05,
+        figures=False,
+    )
+    with_runs = Train(demos, tmp_path / "with", config, progress=False, autoencoder_data=runs)
+    without = Train(demos, tmp_path / "without", config, progress=False)
+    assert with_runs["num_episodes"] == 4 and len(with_runs["pb"]) == 4
+    assert with_runs["num_frames"] == without["num_frames"] == without["num_autoencoder_frames"]
+    assert with_runs["num_autoencoder_only_episodes"] == 2  # not trimmed: every frame is a view
+    assert with_runs["num_autoencoder_frames"] == with_runs["num_frames"] + 40
+    assert without["num_autoencoder_only_episodes"] == 0 and without["autoencoder_data"] is None
+    layout = with_runs["autoencoder"]["layout_latent"]
+    assert len(layout["autoencoder_data_rms_cm"]) == 2 and all(np.isfinite(layout["autoencoder_data_rms_cm"]))
+    assert without["autoencoder"]["layout_latent"]["autoencoder_data_rms_cm"] is None
+    assert layout["mean_m"] == without["autoencoder"]["layout_latent"]["mean_m"]  # scaled as the demos
+    frames = np.concatenate(extra)
+    seen = ReconstructionLoss(LoadRun(tmp_path / "with").autoencoder, frames)
+    unseen = ReconstructionLoss(LoadRun(tmp_path / "without").autoencoder, frames)
+    assert seen < 0.5 * unseen, (seen, unseen)
