@@ -39,5 +39,7 @@ teleop: {autonomy_duration_s: 26.0}
 # (hands_and_grasp_stops) did 14, 9, 17 / 20, its pull early on seed 1 ("The cloth's
 # pull after the grasp"). Neither is the default. The grasp offset in the latent
 # (layout_latent_target: place_and_grasp_offset) did 16, 16, 9 / 20 ("The cloth's tab
-# seen from the hand").
+# seen from the hand"). The autoencoder also trained on a policy's own runs
+# (wbil train --autoencoder-data) did 9 / 20 with a fall on seed 1 ("The cloth's place seen
+# on the policy's own runs").
 training: {command_hold: 1.0, command_hold_joints: hands, layout_latent_weight: 0.05}
