@@ -815,7 +815,7 @@ def _Train(
     timings = {}
 
     episodes, names = LoadTrainingEpisodes(data_dirs, config)
-    ae_episodes, ae_names = LoadAutoEncoderEpisodes(ae_dirs, config) if ae_dirs else ([], [])
+    ae_episodes, _ = LoadAutoEncoderEpisodes(ae_dirs, config) if ae_dirs else ([], [])
     # The training episodes' frames first, then the autoencoder-only ones'.
     frames = np.concatenate([e.image for e in episodes + ae_episodes])
     offsets = np.cumsum([0] + [len(e) for e in episodes + ae_episodes])
