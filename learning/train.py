@@ -116,6 +116,22 @@ def _DataDirs(data_dir) -> list[Path]:
     return dirs
 
 
+def _ReadEpisodes(dirs: list[Path], config: TrainConfig, keep) -> list[tuple[Episode, tuple[str, str]]]:
+    """The episodes of ``dirs`` whose header (loaded without images) passes ``keep``, each
+    loaded with its images, with its (folder name, file name); an unreadable file raises
+    EpisodeError unless ``config.skip_invalid_episodes``, which skips it."""
+    kept = []
+    for directory in dirs:
+        for path in ListEpisodes(directory, successful_only=False, strict=not config.skip_invalid_episodes):
+            try:
+                if keep(LoadEpisode(path, images=False)):
+                    kept.append((LoadEpisode(path), (directory.name, path.name)))
+            except EpisodeError:
+                if not config.skip_invalid_episodes:
+                    raise
+    return kept
+
+
 def LoadTrainingEpisodes(data_dir, config: TrainConfig) -> tuple[list[Episode], list[str]]:
     """The training episodes of ``data_dir`` (a folder or a list of folders) and their
     names (file names for one folder, "folder/file" for several).
@@ -125,21 +141,9 @@ def LoadTrainingEpisodes(data_dir, config: TrainConfig) -> tuple[list[Episode], 
     is the demonstrator's, and the states a failing policy reached are the ones it must
     learn to recover from. A fall ends the demonstrator's meaning."""
     dirs = _DataDirs(data_dir)
-    episodes, names = [], []
-    for directory in dirs:
-        paths = ListEpisodes(directory, successful_only=False, strict=not config.skip_invalid_episodes)
-        for path in paths:
-            try:
-                episode = LoadEpisode(path, images=False)
-                if not (episode.success or (episode.corrective and not episode.fell)):
-                    continue
-                episode = LoadEpisode(path)
-            except EpisodeError:
-                if not config.skip_invalid_episodes:
-                    raise
-                continue
-            episodes.append(TrimIdleStart(episode, config) if config.trim_idle_start else episode)
-            names.append(path.name if len(dirs) == 1 else f"{directory.name}/{path.name}")
+    kept = _ReadEpisodes(dirs, config, lambda e: e.success or (e.corrective and not e.fell))
+    episodes = [TrimIdleStart(e, config) if config.trim_idle_start else e for e, _ in kept]
+    names = [name if len(dirs) == 1 else f"{folder}/{name}" for _, (folder, name) in kept]
     if not episodes:
         raise ValueError(f"no successful episodes in {', '.join(str(d) for d in dirs)}")
     return episodes, names
@@ -151,21 +155,11 @@ def LoadAutoEncoderEpisodes(data_dir, config: TrainConfig) -> tuple[list[Episode
     which the robot did not fall, whatever its outcome or operator, e.g. the recorded
     runs of a policy on seeded layouts (``wbil eval --record``). Their images show the
     scene as the policy's own motions leave it, and the layout supervision knows their
-    layout from the seed. Names as LoadTrainingEpisodes'."""
+    layout from the seed. Returns them with their names, "folder/file"."""
     dirs = _DataDirs(data_dir)
-    episodes, names = [], []
-    for directory in dirs:
-        for path in ListEpisodes(directory, successful_only=False, strict=not config.skip_invalid_episodes):
-            try:
-                if LoadEpisode(path, images=False).fell:
-                    continue
-                episode = LoadEpisode(path)
-            except EpisodeError:
-                if not config.skip_invalid_episodes:
-                    raise
-                continue
-            episodes.append(episode)
-            names.append(f"{directory.name}/{path.name}")
+    kept = _ReadEpisodes(dirs, config, lambda e: not e.fell)
+    episodes = [e for e, _ in kept]
+    names = [f"{folder}/{name}" for _, (folder, name) in kept]
     if not episodes:
         raise ValueError(f"no episodes without a fall in {', '.join(str(d) for d in dirs)} (autoencoder data)")
     return episodes, names
