@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.geometry import Meshcat
+from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from wbil.diagrams.scenario import Scenario
@@ -126,17 +127,98 @@ class FallMonitor:
                     self._watched[geometry_id] = plant.get_body(body_index).name()
         self._ground = set(plant.GetCollisionGeometriesForBody(plant.world_body()))
 
-    def GroundContacts(self, query_object) -> list[str]:
-        """Names of robot bodies other than the soles that touch the ground."""
+    def GroundContacts(self, pairs) -> list[str]:
+        """Names of robot bodies other than the soles that touch the ground, from the
+        scene's point pairs (``QueryObject.ComputePointPairPenetration()``)."""
         names = []
-        for pair in query_object.ComputePointPairPenetration():
+        for pair in pairs:
             for mine, other in ((pair.id_A, pair.id_B), (pair.id_B, pair.id_A)):
                 if mine in self._watched and other in self._ground:
                     names.append(self._watched[mine])
         return names
 
-    def Fell(self, pelvis_height: float, query_object) -> bool:
-        return pelvis_height < FALL_PELVIS_HEIGHT or bool(self.GroundContacts(query_object))
+    def Fell(self, pelvis_height: float, pairs) -> bool:
+        return pelvis_height < FALL_PELVIS_HEIGHT or bool(self.GroundContacts(pairs))
+
+
+class ContactMonitor:
+    """What the robot touched and how well its feet held their place, sampled with the
+    fall check (the same point pairs), until a fall.
+
+    - **Scene contacts**: each robot body touching a body of another model that is not
+      the ground (the table, the box, the cloth's plates, ...), keyed ``"BODY/MODEL"``,
+      with the first time and the time in contact (s). A hand on the box is the task; a
+      thigh on the table is not.
+    - **Foot slide**: the horizontal path (m) of each foot body while it touches the
+      ground at two consecutive samples. The balance controller holds a support foot in
+      place: a foot that keeps its place slides well under a centimetre.
+    - **Peak wrist force**: the largest force magnitude (N) each wrist sensor measured
+      (the hand's own weight included), and when.
+
+    Args:
+        info: the station's StationInfo.
+        inspector: the station scene graph's SceneGraphInspector.
+    """
+
+    def __init__(self, info: StationInfo, inspector):
+        plant, robot = info.plant, info.robot
+        foot_names = {name: side for side, name in FOOT_BODIES.items()}
+        self._robot, self._feet, self._ground, self._other = {}, {}, set(), {}
+        for i in range(plant.num_bodies()):
+            body = plant.get_body(BodyIndex(i))
+            for geometry_id in plant.GetCollisionGeometriesForBody(body):
+                if body.index() == plant.world_body().index():
+                    self._ground.add(geometry_id)
+                elif body.model_instance() == robot:
+                    self._robot[geometry_id] = body.name()
+                    if body.name() in foot_names:
+                        self._feet[geometry_id] = foot_names[body.name()]
+                else:
+                    self._other[geometry_id] = plant.GetModelInstanceName(body.model_instance())
+        self._foot_bodies = {side: plant.GetBodyByName(name, robot) for side, name in FOOT_BODIES.items()}
+        self._scene: dict[str, dict] = {}
+        self._slide = {side: 0.0 for side in FOOT_BODIES}
+        self._previous = {side: None for side in FOOT_BODIES}  # foot xy at the last sample on the ground
+        self._wrist = {side: {"force_n": 0.0, "t": None} for side in ("right", "left")}
+        self._last_t = None
+
+    def Sample(self, t: float, pairs, plant_context, station: Diagram, station_context) -> None:
+        dt = 0.0 if self._last_t is None else t - self._last_t
+        self._last_t = t
+        grounded, touching = set(), set()
+        for pair in pairs:
+            for mine, other in ((pair.id_A, pair.id_B), (pair.id_B, pair.id_A)):
+                if mine not in self._robot:
+                    continue
+                if other in self._ground and mine in self._feet:
+                    grounded.add(self._feet[mine])
+                elif other in self._other:
+                    touching.add(f"{self._robot[mine]}/{self._other[other]}")
+        for key in touching:
+            entry = self._scene.setdefault(key, {"first_s": round(t, 3), "duration_s": 0.0})
+            entry["duration_s"] = round(entry["duration_s"] + dt, 3)
+        for side, body in self._foot_bodies.items():
+            xy = body.EvalPoseInWorld(plant_context).translation()[:2].copy()
+            if side in grounded:
+                if self._previous[side] is not None:
+                    self._slide[side] += float(np.linalg.norm(xy - self._previous[side]))
+                self._previous[side] = xy
+            else:
+                self._previous[side] = None
+        for side, peak in self._wrist.items():
+            wrench = station.GetOutputPort(f"{side}_wrist_wrench_measured").Eval(station_context)
+            force = float(np.linalg.norm(wrench[:3]))
+            if force > peak["force_n"]:
+                peak["force_n"], peak["t"] = force, round(t, 3)
+
+    def Summary(self) -> dict:
+        return {
+            "scene": dict(sorted(self._scene.items(), key=lambda item: item[1]["first_s"])),
+            "foot_slide_m": {side: round(value, 4) for side, value in self._slide.items()},
+            "peak_wrist_force": {
+                side: {"force_n": round(peak["force_n"], 1), "t": peak["t"]} for side, peak in self._wrist.items()
+            },
+        }
 
 
 class BalanceRecorder:
@@ -238,6 +320,8 @@ class MonitoredRun:
     fall_time: float | None = None
     fall_reason: str = ""
     wall_time: float = 0.0
+    # ContactMonitor.Summary() up to the fall (or the end).
+    contacts: dict = field(default_factory=dict)
 
 
 def SimulateWithFallMonitor(
@@ -252,7 +336,8 @@ def SimulateWithFallMonitor(
 ) -> MonitoredRun:
     """Advances an initialized ``simulator`` of a diagram with the station to ``duration``
     in steps of ``MONITOR_PERIOD``; after each step calls ``sample(root)`` and checks for
-    a fall (FallMonitor: the first one is kept). With ``meshcat`` and ``html_path`` it
+    a fall (FallMonitor: the first one is kept); until then a ContactMonitor samples the
+    same point pairs (``MonitoredRun.contacts``). With ``meshcat`` and ``html_path`` it
     records the run and writes Meshcat's static HTML replay there; ``progress`` shows a
     bar on stderr. The loop of ``wbil sim`` (RunSimulation) and of the task runs
     (diagrams/tasks.py RunTask)."""
@@ -261,7 +346,9 @@ def SimulateWithFallMonitor(
     station_context = station.GetMyContextFromRoot(root)
     plant_context = info.plant.GetMyContextFromRoot(root)
     query_port = station.GetOutputPort("query_object")
-    falls = FallMonitor(info, query_port.Eval(station_context).inspector())
+    inspector = query_port.Eval(station_context).inspector()
+    falls = FallMonitor(info, inspector)
+    contacts = ContactMonitor(info, inspector)
     if meshcat is not None and html_path:
         meshcat.StartRecording(set_visualizations_while_recording=True)
     bar = None
@@ -281,15 +368,17 @@ def SimulateWithFallMonitor(
             sample(root)
         if not run.fell:
             height = info.plant.EvalBodyPoseInWorld(plant_context, info.joints.pelvis).translation()[2]
-            query = query_port.Eval(station_context)
-            if falls.Fell(height, query):
-                names = falls.GroundContacts(query)
+            pairs = query_port.Eval(station_context).ComputePointPairPenetration()
+            contacts.Sample(t, pairs, plant_context, station, station_context)
+            if falls.Fell(height, pairs):
+                names = falls.GroundContacts(pairs)
                 run.fell, run.fall_time = True, t
                 run.fall_reason = f"{', '.join(names)} on the ground" if names else "pelvis too low"
         if bar is not None:
             bar.n = round(t, 2)
             bar.refresh()
     run.wall_time = time.perf_counter() - wall_start
+    run.contacts = contacts.Summary()
     if bar is not None:
         bar.close()
     if meshcat is not None and html_path:
@@ -350,6 +439,7 @@ def RunSimulation(
         "pelvis_height_end_m": float(p_end[2]),
         "pelvis_height_min_m": float(np.min(heights)),
         "pelvis_drift_m": float(np.linalg.norm(p_end - p_start)),
+        "contacts": run.contacts,
         "objects": [{"kind": o.kind, "xyz": [float(x) for x in o.X_WObject.translation()]} for o in info.objects],
     }
     if recorder is not None:

@@ -263,6 +263,8 @@ def RunTask(
         "wall_time_s": wall,
         "real_time_factor": duration / wall if wall > 0 else float("inf"),
         "metrics": metrics,
+        # What the robot touched, its feet's slide and its wrists' peak force (simulate.py ContactMonitor).
+        "contacts": run.contacts,
         "timing_ms": {"wbc_p50": wbc_p50, "wbc_p95": wbc_p95},
         "objects": [{"kind": o.kind, "xyz": [float(x) for x in o.X_WObject.translation()]} for o in info.objects],
     }
