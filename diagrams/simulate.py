@@ -157,10 +157,9 @@ class ContactMonitor:
 
     Args:
         info: the station's StationInfo.
-        inspector: the station scene graph's SceneGraphInspector.
     """
 
-    def __init__(self, info: StationInfo, inspector):
+    def __init__(self, info: StationInfo):
         plant, robot = info.plant, info.robot
         foot_names = {name: side for side, name in FOOT_BODIES.items()}
         self._robot, self._feet, self._ground, self._other = {}, {}, set(), {}
@@ -346,9 +345,8 @@ def SimulateWithFallMonitor(
     station_context = station.GetMyContextFromRoot(root)
     plant_context = info.plant.GetMyContextFromRoot(root)
     query_port = station.GetOutputPort("query_object")
-    inspector = query_port.Eval(station_context).inspector()
-    falls = FallMonitor(info, inspector)
-    contacts = ContactMonitor(info, inspector)
+    falls = FallMonitor(info, query_port.Eval(station_context).inspector())
+    contacts = ContactMonitor(info)
     if meshcat is not None and html_path:
         meshcat.StartRecording(set_visualizations_while_recording=True)
     bar = None

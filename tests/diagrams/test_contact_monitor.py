@@ -17,7 +17,7 @@ def _Cloth():
     plant.SetPositions(plant_context, info.q_initial)
     pelvis = info.joints.pelvis
     query_port = station.GetOutputPort("query_object")
-    monitor = ContactMonitor(info, query_port.Eval(context).inspector())
+    monitor = ContactMonitor(info)
 
     def Sample(t):
         monitor.Sample(t, query_port.Eval(context).ComputePointPairPenetration(), plant_context, station, context)
