@@ -51,6 +51,11 @@ def test_scripted_trash_can_opens_the_lid_on_one_leg_and_comes_back():
     assert abs(to_two["at"]["dz"]) < params.level_threshold
     assert abs(to_two["at"]["dx"]) < params.x_threshold
     assert result["opg_failures"] == 0
+    # Only the lifted (left) foot touched the can (the pedal); the stance foot held its
+    # place on one leg (seed 0, 2026-12-21: right 3.1 cm, left 0.7 cm of slide).
+    contacts = result["contacts"]
+    assert list(contacts["scene"]) == ["LLEG_FOOT/trash_can"], contacts["scene"]
+    assert contacts["foot_slide_m"]["right"] < 0.05 and contacts["foot_slide_m"]["left"] < 0.02, contacts
 
 
 @pytest.mark.slow
@@ -100,6 +105,12 @@ def test_scripted_box_lift_hooks_the_handles_and_the_operator_feels_the_box():
     weight = 16.0 * 9.81
     assert abs(before) < 15.0
     assert abs((before - held) - weight) < 0.1 * weight, (before, held)
+    # Only the hands and fingers touched the box; the feet held their place (seed 0,
+    # 2026-12-21: 0.8 and 1.0 cm of slide in 20 s); each wrist carried its share.
+    contacts = result["contacts"]
+    assert contacts["scene"] and all("ARM_" in key and key.endswith("/box") for key in contacts["scene"]), contacts
+    assert max(contacts["foot_slide_m"].values()) < 0.02, contacts
+    assert min(peak["force_n"] for peak in contacts["peak_wrist_force"].values()) > 0.5 * weight / 2 + 29.0, contacts
 
 
 @pytest.mark.slow
@@ -170,6 +181,12 @@ def test_scripted_cloth_pulls_the_cloth_off_the_cube():
     # Seed 0 uncovers 0.84 of the cube (success: >= 0.8). The pull barely clears the cube,
     # so this regression bound asks for most of it, not for the success margin.
     assert metrics["uncovered_fraction_end"] > 0.5, metrics
+    # No part of the robot touched the table or the cube; the feet gave a little while the
+    # robot swung the cloth aside (seed 0, 2026-12-21: 3.0 and 4.8 cm; seeds 0-19:
+    # 2.6-5.1 cm; docs/learning.md "A cloth fall traced").
+    contacts = result["contacts"]
+    assert not [key for key in contacts["scene"] if key.endswith(("/cloth_table", "/cloth_object"))], contacts
+    assert max(contacts["foot_slide_m"].values()) < 0.08, contacts
 
 
 @pytest.mark.slow
