@@ -107,25 +107,40 @@ def MakeSimDiagram(
     return diagram, info
 
 
+class _ContactGeometries:
+    """The station's collision geometries by what they belong to: the robot's (the body's
+    name), the feet among them (the side), the ground's, and the other models' (the
+    model's name). FallMonitor and ContactMonitor read the point pairs through it."""
+
+    def __init__(self, info: StationInfo):
+        plant, robot = info.plant, info.robot
+        foot_names = {name: side for side, name in FOOT_BODIES.items()}
+        self.robot, self.feet, self.ground, self.other = {}, {}, set(), {}
+        for i in range(plant.num_bodies()):
+            body = plant.get_body(BodyIndex(i))
+            for geometry_id in plant.GetCollisionGeometriesForBody(body):
+                if body.index() == plant.world_body().index():
+                    self.ground.add(geometry_id)
+                elif body.model_instance() == robot:
+                    self.robot[geometry_id] = body.name()
+                    if body.name() in foot_names:
+                        self.feet[geometry_id] = foot_names[body.name()]
+                else:
+                    self.other[geometry_id] = plant.GetModelInstanceName(body.model_instance())
+
+
 class FallMonitor:
     """Detects a fall from the simulation state: the pelvis too low, or a robot
     link other than a sole touching the ground (a geometry query, no contact solve).
 
     Args:
         info: the station's StationInfo.
-        inspector: the station scene graph's SceneGraphInspector.
     """
 
-    def __init__(self, info: StationInfo, inspector):
-        plant, robot = info.plant, info.robot
-        self._plant = plant
-        feet = {plant.GetBodyByName(name, robot).index() for name in FOOT_BODIES.values()}
-        self._watched = {}
-        for body_index in plant.GetBodyIndices(robot):
-            if body_index not in feet:
-                for geometry_id in plant.GetCollisionGeometriesForBody(plant.get_body(body_index)):
-                    self._watched[geometry_id] = plant.get_body(body_index).name()
-        self._ground = set(plant.GetCollisionGeometriesForBody(plant.world_body()))
+    def __init__(self, info: StationInfo):
+        geometries = _ContactGeometries(info)
+        self._watched = {g: name for g, name in geometries.robot.items() if g not in geometries.feet}
+        self._ground = geometries.ground
 
     def GroundContacts(self, pairs) -> list[str]:
         """Names of robot bodies other than the soles that touch the ground, from the
@@ -161,19 +176,9 @@ class ContactMonitor:
 
     def __init__(self, info: StationInfo):
         plant, robot = info.plant, info.robot
-        foot_names = {name: side for side, name in FOOT_BODIES.items()}
-        self._robot, self._feet, self._ground, self._other = {}, {}, set(), {}
-        for i in range(plant.num_bodies()):
-            body = plant.get_body(BodyIndex(i))
-            for geometry_id in plant.GetCollisionGeometriesForBody(body):
-                if body.index() == plant.world_body().index():
-                    self._ground.add(geometry_id)
-                elif body.model_instance() == robot:
-                    self._robot[geometry_id] = body.name()
-                    if body.name() in foot_names:
-                        self._feet[geometry_id] = foot_names[body.name()]
-                else:
-                    self._other[geometry_id] = plant.GetModelInstanceName(body.model_instance())
+        geometries = _ContactGeometries(info)
+        self._robot, self._feet = geometries.robot, geometries.feet
+        self._ground, self._other = geometries.ground, geometries.other
         self._foot_bodies = {side: plant.GetBodyByName(name, robot) for side, name in FOOT_BODIES.items()}
         self._scene: dict[str, dict] = {}
         self._slide = {side: 0.0 for side in FOOT_BODIES}
@@ -345,7 +350,7 @@ def SimulateWithFallMonitor(
     station_context = station.GetMyContextFromRoot(root)
     plant_context = info.plant.GetMyContextFromRoot(root)
     query_port = station.GetOutputPort("query_object")
-    falls = FallMonitor(info, query_port.Eval(station_context).inspector())
+    falls = FallMonitor(info)
     contacts = ContactMonitor(info)
     if meshcat is not None and html_path:
         meshcat.StartRecording(set_visualizations_while_recording=True)

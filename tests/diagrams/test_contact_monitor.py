@@ -3,7 +3,7 @@
 import numpy as np
 from pydrake.math import RigidTransform
 from wbil.diagrams.scenario import LoadScenario
-from wbil.diagrams.simulate import ContactMonitor
+from wbil.diagrams.simulate import ContactMonitor, FallMonitor
 from wbil.diagrams.station import MakeStation
 
 
@@ -26,6 +26,11 @@ def _Cloth():
         X = plant.EvalBodyPoseInWorld(plant_context, pelvis)
         plant.SetFreeBodyPose(plant_context, pelvis, RigidTransform(X.rotation(), X.translation() + [dx, 0.0, dz]))
 
+    def Pairs():
+        return query_port.Eval(context).ComputePointPairPenetration()
+
+    Sample.info, Sample.pairs = info, Pairs
+    Sample.pelvis_height = lambda: plant.EvalBodyPoseInWorld(plant_context, pelvis).translation()[2]
     return monitor, Sample, MoveBase
 
 
@@ -63,3 +68,16 @@ def test_a_thigh_against_the_table_is_a_scene_contact_with_its_first_time_and_du
     for entry in legs.values():
         # Each sample in contact counts the time since the one before: 3 x 0.02 s.
         assert entry["first_s"] == 0.02 and abs(entry["duration_s"] - 0.06) < 1e-9
+
+
+def test_fall_monitor_reads_the_same_pairs_a_link_on_the_ground_is_a_fall_the_soles_are_not():
+    _, Sample, MoveBase = _Cloth()
+    falls = FallMonitor(Sample.info)
+    MoveBase(0.0, -0.002)  # the soles in the ground's query, as standing
+    assert falls.GroundContacts(Sample.pairs()) == []
+    assert not falls.Fell(Sample.pelvis_height(), Sample.pairs())
+    # Sunk 0.5 m: the shins are in the floor and the pelvis below 0.55 m.
+    MoveBase(0.0, -0.5)
+    names = falls.GroundContacts(Sample.pairs())
+    assert names and not any(name.endswith("_FOOT") for name in names), names
+    assert falls.Fell(Sample.pelvis_height(), Sample.pairs())
