@@ -512,7 +512,17 @@ def _SeedsSummary(header: dict, runs: list, seed: int, episodes: int, extra: str
         "errors": [r for r in runs if "error" in r],
     }
     if as_json:
-        keys = ("seed", "success", "fell", "fall_reason", "metrics", extra, "contacts", "real_time_factor")
+        keys = (
+            "seed",
+            "success",
+            "fell",
+            "fall_reason",
+            "metrics",
+            extra,
+            "contacts",
+            "hand_press",
+            "real_time_factor",
+        )
         result["runs"] = [{k: r.get(k) for k in keys} for r in runs]
     return result
 

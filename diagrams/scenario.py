@@ -60,7 +60,7 @@ class RobotConfig:
 class ObjectConfig:
     """One task object and the randomization range of its pose."""
 
-    # Which object: box, trash_can or cloth (see diagrams/task_objects.py).
+    # Which object: box, trash_can, cloth or table (see diagrams/task_objects.py).
     kind: str = ""
     # Nominal position (m) of the object's base frame in the world.
     xyz: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
@@ -108,10 +108,14 @@ class ControllerConfig:
     kind: str = "standing"
     # Feedforward update rate (Hz) of the standing controller; standing statics change slowly.
     rate_hz: float = 50.0
-    # The scripted joint command for "wbc": hold, squat, hold_load, one_leg, bad_command.
+    # The scripted joint command for "wbc": hold, squat, hold_load, one_leg, bad_command,
+    # press_table.
     script: str = "hold"
     # Rates (Hz) of the WholeBodyController and the FootStepCommander.
     wbc_rate_hz: float = 500.0
+    # The most a hand may press down on what it touches (N; .inf: no limit), the
+    # WholeBodyController's hand_press_limit (systems/whole_body_controller.py).
+    hand_press_limit_n: float = 150.0
     foot_step_rate_hz: float = 30.0
     # "pose": a scripted operator through TargetPoseGenerator -> OptPoseGenerator ->
     # HighFreqPoseGenerator -> FootStepCommander / WholeBodyController. The operator
@@ -217,7 +221,7 @@ class Scenario:
     training: TrainingConfig = field(default_factory=TrainingConfig)
 
 
-OBJECT_KINDS = ("box", "trash_can", "cloth")
+OBJECT_KINDS = ("box", "trash_can", "cloth", "table")
 CONTROLLER_KINDS = ("standing", "wbc", "pose")
 
 
@@ -307,6 +311,8 @@ def _Validate(scenario: Scenario, source: str):
     controller = scenario.controller
     if controller.operator_script not in OPERATOR_SCRIPTS:
         fail("controller.operator_script", f"'{controller.operator_script}' is not one of {list(OPERATOR_SCRIPTS)}")
+    if not controller.hand_press_limit_n > 0:
+        fail("controller.hand_press_limit_n", "must be a positive force in N (.inf: no limit)")
     if controller.opg_backend not in ("sqp", "nlp"):
         fail("controller.opg_backend", f"'{controller.opg_backend}' is not one of ['sqp', 'nlp']")
     if controller.opg_nlp_solver not in ("snopt", "ipopt"):

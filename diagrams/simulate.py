@@ -46,7 +46,11 @@ def AddBalanceController(
     )
     wbc = builder.AddNamedSystem(
         "whole_body_controller",
-        WholeBodyController(q0, x0, WholeBodyControllerParams(period=1.0 / config.wbc_rate_hz)),
+        WholeBodyController(
+            q0,
+            x0,
+            WholeBodyControllerParams(period=1.0 / config.wbc_rate_hz, hand_press_limit=config.hand_press_limit_n),
+        ),
     )
     builder.Connect(command_port, fsc.GetInputPort("q_command"))
     builder.Connect(command_port, wbc.GetInputPort("q_command"))
@@ -243,6 +247,9 @@ class BalanceRecorder:
         self.com_margins, self.zmp_margins, self.single_time = [], [], 0.0
         self.first_status = None
         self.status = None
+        # The largest upward push on each hand (N) and its press-limit yield (m) the WBC saw.
+        self.hand_press_max = [0.0, 0.0]
+        self.hand_yield_max = [0.0, 0.0]
         # Time series for plots (see TraceBalance).
         self.trace = {key: [] for key in ("t", "p_WCom", "p_WZmp", "p_WCom_target", "polygon", "phase")}
 
@@ -253,6 +260,9 @@ class BalanceRecorder:
         status = self._wbc.GetOutputPort("status").Eval(self._wbc.GetMyContextFromRoot(root))
         self.first_status = self.first_status or status
         self.status = status
+        for k in range(2):
+            self.hand_press_max[k] = max(self.hand_press_max[k], float(status.hand_press_n[k]))
+            self.hand_yield_max[k] = max(self.hand_yield_max[k], float(status.hand_yield_m[k]))
         loaded = []
         for side, frame in zip(("left", "right"), self._feet, strict=True):
             wrench = self._station.GetOutputPort(f"{side}_ankle_wrench_measured").Eval(station_context)
@@ -288,6 +298,10 @@ class BalanceRecorder:
             "wbc_fell": bool(status.fell),
             "com_offset_load_m": [float(v) for v in status.com_offset_load],
             "robot_com_shift_x_m": float(status.p_WCom[0] - self.first_status.p_WCom[0]),
+            # WholeBodyControllerParams.hand_press_limit: the largest upward push on each
+            # hand (N) and how far the limit made that hand yield (m).
+            "hand_press_max_n": {"left": round(self.hand_press_max[0], 1), "right": round(self.hand_press_max[1], 1)},
+            "hand_yield_max_m": {"left": round(self.hand_yield_max[0], 4), "right": round(self.hand_yield_max[1], 4)},
         }
 
 

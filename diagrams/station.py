@@ -142,6 +142,8 @@ def _AddObject(plant: MultibodyPlant, config: ObjectConfig, X_WObject: RigidTran
         return task_objects.AddBox(plant, X_WObject)
     if config.kind == "trash_can":
         return task_objects.AddTrashCan(plant, X_WObject)
+    if config.kind == "table":
+        return task_objects.AddTable(plant, X_WObject)
     if config.kind == "cloth":
         options = dict(config.options)
         kwargs = {}

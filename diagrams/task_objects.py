@@ -307,7 +307,7 @@ def _InertialXml(mass: float, size, com=(0.0, 0.0, 0.0)) -> str:
     )
 
 
-def _TableSdf() -> str:
+def _TableSdf(name: str = "cloth_table") -> str:
     """The table: frame at the centre of its footprint on the floor, top at TABLE_HEIGHT."""
     lx, ly, lt = TABLE_TOP_SIZE
     prox = _ProximityXml(mu=0.6, stiffness=1.0e5)
@@ -325,7 +325,7 @@ def _TableSdf() -> str:
             )
     return (
         '<?xml version="1.0"?><sdf version="1.9" xmlns:drake="http://drake.mit.edu">'
-        '<model name="cloth_table"><link name="table">'
+        f'<model name="{name}"><link name="table">'
         + _InertialXml(20.0, (lx, ly, TABLE_HEIGHT), (0, 0, TABLE_HEIGHT / 2))
         + xml
         + "</link></model></sdf>"
@@ -626,6 +626,18 @@ def _WriteClothVtk(cells: int, size: float, thickness: float) -> tuple[Path, np.
         tmp.write_text(body)
         tmp.replace(path)
     return path, np.array(top, dtype=int)
+
+
+def AddTable(plant: MultibodyPlant, X_WTable: RigidTransform | None = None, name_prefix: str = "") -> RigidBody:
+    """Adds the cloth task's table alone (model "table"), welded to the world at ``X_WTable``
+    (the centre of its footprint on the floor; default 0.55 m in front of the robot), its
+    top at TABLE_HEIGHT: a fixed surface to press on. Returns the table body."""
+    parser = Parser(plant, name_prefix)
+    parser.SetAutoRenaming(True)
+    (table,) = parser.AddModelsFromString(_TableSdf("table"), "sdf")
+    body = plant.GetBodyByName("table", table)
+    plant.WeldFrames(plant.world_frame(), body.body_frame(), X_WTable or RigidTransform([0.55, 0.0, 0.0]))
+    return body
 
 
 def AddClothTask(

@@ -68,6 +68,10 @@ class WbcStatus:
     com_offset_load: np.ndarray = field(default_factory=lambda: np.zeros(2))
     # Feet carrying weight according to the ankle sensors (left, right).
     feet_loaded: tuple[bool, bool] = (True, True)
+    # The environment's upward force on each hand (N, left, right; the press limit's
+    # input) and each hand's upward yield from that limit (m).
+    hand_press_n: tuple[float, float] = (0.0, 0.0)
+    hand_yield_m: tuple[float, float] = (0.0, 0.0)
 
 
 # End-effector names used by the pose generators (keys of EndEffectorTargets.X_W and

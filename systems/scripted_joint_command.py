@@ -9,7 +9,21 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 from wbil.models.jaxon import JOINT_NAMES, RESET_PELVIS_HEIGHT, LegBend
 
-SCRIPTS = ("hold", "squat", "hold_load", "one_leg", "bad_command")
+SCRIPTS = ("hold", "squat", "hold_load", "one_leg", "bad_command", "press_table")
+# press_table: the right arm's angles (rad) that put the right hand's grasp point
+# (diagrams/grasp.py GRASP_POINT) at (0.38, -0.26, 0.64) m in the world from the reset
+# posture, 8 cm below the top of a table at x 0.55 (diagrams/task_objects.py AddTable, top
+# at 0.72 m): found with InverseKinematics on the right arm's joints alone.
+PRESS_TABLE_ARM = {
+    "RARM_JOINT0": 0.731,
+    "RARM_JOINT1": -0.067,
+    "RARM_JOINT2": -0.284,
+    "RARM_JOINT3": 0.007,
+    "RARM_JOINT4": -0.219,
+    "RARM_JOINT5": 0.001,
+    "RARM_JOINT6": 0.004,
+    "RARM_JOINT7": 0.119,
+}
 _THIGH = 0.38
 
 
@@ -38,6 +52,10 @@ class ScriptParams:
     start_time: float = 1.0
     # bad_command: NaN commands between these times (s).
     bad_window: tuple = (1.0, 1.5)
+    # press_table: the arm moves into the table over ``press_move_time``, holds
+    # ``press_hold_time``, and moves back.
+    press_move_time: float = 3.0
+    press_hold_time: float = 2.0
 
 
 class ScriptedJointCommand(LeafSystem):
@@ -47,7 +65,8 @@ class ScriptedJointCommand(LeafSystem):
     ``squat_depth`` and back), ``hold_load`` (arms forward, hands about 0.4 m in
     front of the pelvis), ``one_leg`` (left foot raised ``lift_height``, held,
     lowered), ``bad_command`` (non-finite values in a time window, to test the
-    controller's rejection).
+    controller's rejection), ``press_table`` (the right hand pressed 8 cm into the top of
+    a table in front, ``PRESS_TABLE_ARM``, held, and back: the controller's press limit).
 
     .. pydrake_system::
 
@@ -78,6 +97,8 @@ class ScriptedJointCommand(LeafSystem):
             return p.start_time + 2 * p.move_time + p.hold_time + 1.0
         if self._script == "one_leg":
             return p.start_time + 2 * p.lift_time + p.lift_hold_time + 2.0
+        if self._script == "press_table":
+            return p.start_time + 2 * p.press_move_time + p.press_hold_time + 1.0
         return p.start_time + 3.0
 
     def CommandAt(self, t: float) -> np.ndarray:
@@ -113,6 +134,13 @@ class ScriptedJointCommand(LeafSystem):
             bend = math.acos(min(1.0, length / (2 * _THIGH)))
             lean = self._Lean("LLEG")
             q[i2], q[i3], q[i4] = -bend - lean, 2 * bend, -bend + lean
+        elif self._script == "press_table":
+            a = _Ramp(t, p.start_time, p.press_move_time) - _Ramp(
+                t, p.start_time + p.press_move_time + p.press_hold_time, p.press_move_time
+            )
+            for name, value in PRESS_TABLE_ARM.items():
+                i = self._index[name]
+                q[i] = (1 - a) * self._q0[i] + a * value
         elif self._script == "bad_command":
             if p.bad_window[0] <= t < p.bad_window[1]:
                 q[:] = np.nan

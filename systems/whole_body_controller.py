@@ -40,6 +40,9 @@ Here each tick (500 Hz):
   support feet, with friction-pyramid and centre-of-pressure limits; the joint
   feedforward is :math:`u = -B^T(\tau_g + J_{feet}^T F + J_{hands}^T F_{hands})`.
   The actuators' implicit PD tracks the joint targets.
+- **Press limit** (``hand_press_limit``): a hand that presses down on something with more
+  than the limit yields upward (an admittance: the upward offset of its command integrates
+  the excess force), and the feedforward carries no more than the limit of an upward push.
 - **Support changes:** double -> shift COM over the stance foot (minimum-jerk,
   ``com_shift_time``) -> release the swing foot when its ankle sensor reads less
   than ``release_force`` -> single support -> (command level again) landing ->
@@ -146,6 +149,26 @@ class WholeBodyControllerParams:
     # learned policy's robot fell over the toes when the box slid off (docs/balance.md).
     # Loads that pull the hands (carrying) move the COM away from them, unlimited.
     hand_lean_limit: float = 0.02
+    # The most a hand may press down on what it touches (N: the upward force the
+    # environment puts on the hand, from its wrist sensor, filtered with
+    # ``hand_press_time_constant``; inf: no limit, the controller of before). Above it the
+    # hand yields upward (an admittance on the command): its upward offset grows at
+    # ``hand_press_yield_rate`` (m/s per newton over the limit) and shrinks back at the
+    # same rate per newton under it, never below zero (so it is zero, and the command
+    # untouched, until a press passes the limit) nor above ``hand_press_yield_max`` (m).
+    # The feedforward also carries at most this much of an upward push (_Feedforward).
+    # Without the limit a hand commanded into a fixed surface presses with the surface's
+    # contact stiffness: 8 cm into a table top reached 1132 N at the wrist and threw the
+    # robot off its feet (the hand_press scenario); a cloth policy's fingers pressed its
+    # table with 1014 N, both feet unloaded, and the robot fell (docs/balance.md, "A hand
+    # pressing on a fixed surface"). 150 N is about an eighth of the robot's weight
+    # (116 kg): statically, a hand pressing 0.3 m to the side of the feet then still
+    # leaves the far foot loaded. The hands' inertial readings reach about 80 N in the
+    # scripted tasks (the limit never acts there).
+    hand_press_limit: float = 150.0
+    hand_press_yield_rate: float = 1e-3
+    hand_press_time_constant: float = 0.02
+    hand_press_yield_max: float = 0.2
     # Support changes.
     com_shift_time: float = 1.0
     release_force: float = 40.0
@@ -209,6 +232,12 @@ class _WbcState:
     # (m) and the knee cap's lowering of it (m, <= 0).
     pelvis_commanded: float | None = None
     pelvis_cap_lowering: float | None = None
+    # The environment's upward force on each hand (N; left, right), filtered with
+    # hand_press_time_constant; the hands' upward yield from the press limit (m, world);
+    # the arm joints' offset (wbil joint order) that makes it, None while both are zero.
+    hand_press: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    hand_yield: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    hand_yield_dq: np.ndarray | None = None
 
     def __deepcopy__(self, memo):
         # Drake copies abstract state with deepcopy on every update. The controller
@@ -340,6 +369,10 @@ class WholeBodyController(LeafSystem):
         n = j.num_joints
         self._leg_joints = np.array([j.index(name) for name in j.names if "LEG" in name])
         self._upper_joints = np.setdiff1d(np.arange(len(j.names)), self._leg_joints)
+        # Each arm's joints (wbil order, left then right), for the hands' press yield.
+        self._arm_joints = [
+            np.array([j.index(name) for name in j.names if name.startswith(arm)]) for arm in ("LARM_", "RARM_")
+        ]
         self._ik_columns = np.concatenate(
             [np.arange(j.floating_v.start, j.floating_v.stop), j.v_index[self._leg_joints]]
         )
@@ -590,7 +623,15 @@ class WholeBodyController(LeafSystem):
                     a = min(1.0, dt_full / p.hand_force_fast_time_constant) if s.tick > 0 else 1.0
                     s.hand_forces_fast = s.hand_forces_fast.copy()
                     s.hand_forces_fast[k] = (1 - a) * s.hand_forces_fast[k] + a * f_env
+                    b = min(1.0, dt_full / p.hand_press_time_constant) if s.tick > 0 else 1.0
+                    s.hand_press = s.hand_press.copy()
+                    s.hand_press[k] = (1 - b) * s.hand_press[k] + b * f_env[2]
         hands_W = s.hands_W
+        # --- A hand pressing down on what it touches yields above the press limit.
+        if full:
+            self._YieldHands(s, meas, dt_full)
+        if s.hand_yield_dq is not None:
+            q_cmd = q_cmd + s.hand_yield_dq
 
         # --- Support phase machine.
         mode: ContactMode = self._contact_mode_port.Eval(context)
@@ -693,6 +734,8 @@ class WholeBodyController(LeafSystem):
         s.status.p_WDcm = np.array([dcm[0], dcm[1], p0[2]])
         s.status.com_offset_load = c_load
         s.status.feet_loaded = (bool(loaded[0]), bool(loaded[1]))
+        s.status.hand_press_n = (float(s.hand_press[0]), float(s.hand_press[1]))
+        s.status.hand_yield_m = (float(s.hand_yield[0]), float(s.hand_yield[1]))
         s.status.step_ms = (time.perf_counter() - start) * 1e3
 
         n = j.num_joints
@@ -703,6 +746,41 @@ class WholeBodyController(LeafSystem):
                 [p_com, zmp if zmp[0] == zmp[0] else _NO_LOAD, [float(supports[0]), float(supports[1]), float(fell)]]
             )
         )
+
+    def _YieldHands(self, s: _WbcState, meas, dt: float):
+        """The press limit's admittance (``hand_press_limit``): each hand's upward yield
+        integrates how far the environment's upward force on it is over the limit, clamped
+        to [0, hand_press_yield_max]. The arm's joint offset follows each change of the
+        yield by the damped least-squares step with the hand's translational Jacobian at
+        the measured posture (that arm's joints only), and is cleared when the yield is
+        back to zero."""
+        p = self._params
+        if not math.isfinite(p.hand_press_limit):
+            return
+        rate = p.hand_press_yield_rate * dt
+        previous = s.hand_yield
+        yield_m = np.array(
+            [
+                min(max(previous[k] + rate * (s.hand_press[k] - p.hand_press_limit), 0.0), p.hand_press_yield_max)
+                for k in range(2)
+            ]
+        )
+        s.hand_yield = yield_m
+        if not yield_m.any():
+            s.hand_yield_dq = None
+            return
+        dq = np.zeros(self._joints.num_joints) if s.hand_yield_dq is None else s.hand_yield_dq.copy()
+        for k in range(2):
+            step = yield_m[k] - previous[k]
+            if step != 0.0:
+                columns = self._joints.v_index[self._arm_joints[k]]
+                J = self._plant.CalcJacobianTranslationalVelocity(
+                    meas, JacobianWrtVariable.kV, self._hands[k], np.zeros(3), self._W, self._W
+                )[:, columns]
+                dq[self._arm_joints[k]] += J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(3), [0.0, 0.0, step])
+            if yield_m[k] == 0.0:
+                dq[self._arm_joints[k]] = 0.0
+        s.hand_yield_dq = dq
 
     # ------------------------------------------------------------ phase logic
     def _AdvancePhase(self, s: _WbcState, mode: ContactMode, now: float, feet_meas, fz, loaded):
@@ -940,12 +1018,26 @@ class WholeBodyController(LeafSystem):
         tau_g = plant.CalcGravityGeneralizedForces(meas)
         J_feet = np.vstack(J_feet)
         tau_hands = np.zeros_like(tau_g)
+        # The feedforward carries what the hands hold (a box's weight pulls them down) and
+        # at most hand_press_limit of what pushes them up: a hand pushed up by a surface it
+        # presses on carries no load. Fed forward whole, that push would make the arm press
+        # back as hard as it is pushed, and in steady state reach its commanded place inside
+        # the surface, the force growing with the surface's stiffness (a hand commanded 8 cm
+        # into a table threw the robot off its feet within half a second). Below the limit
+        # (the hands' inertial readings reach about 80 N) nothing changes. The contact QP
+        # still balances the whole push.
+        tau_press = None
         for k in range(2):
             if np.any(hand_forces[k] != 0):
                 J = plant.CalcJacobianTranslationalVelocity(
                     meas, JacobianWrtVariable.kV, self._hands[k], np.zeros(3), W, W
                 )
                 tau_hands += J.T @ hand_forces[k]
+                excess = hand_forces[k][2] - self._params.hand_press_limit
+                if excess > 0.0:
+                    # The part of the push the feedforward leaves out.
+                    uncarried = J.T @ np.array([0.0, 0.0, -excess])
+                    tau_press = uncarried if tau_press is None else tau_press + uncarried
         base = j.floating_v
         A = J_feet[:, base].T
         b = -(tau_g[base] + tau_hands[base])
@@ -957,7 +1049,8 @@ class WholeBodyController(LeafSystem):
         F, ok = self._SolveContactQp(A, b, held_feet, supports, F_nominal)
         if F is None:
             F = F_nominal
-        u = -self._B.T @ (tau_g + J_feet.T @ F + tau_hands)
+        tau_fed = tau_hands if tau_press is None else tau_hands + tau_press
+        u = -self._B.T @ (tau_g + J_feet.T @ F + tau_fed)
         return np.clip(u, -j.effort_limit, j.effort_limit), ok
 
 

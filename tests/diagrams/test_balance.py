@@ -69,3 +69,23 @@ def test_holding_16_kg_in_front_moves_the_com_back_and_keeps_the_zmp_inside():
     assert result["com_offset_load_m"][0] < -0.03  # the WBC's overwrite opposes the load
     assert result["robot_com_shift_x_m"] < -0.03  # and the robot's own COM went back
     assert result["zmp_margin_min_m"] >= 0.0
+
+
+@pytest.mark.slow
+def test_a_hand_pressed_into_a_table_yields_at_the_press_limit_and_the_robot_stays_up():
+    """The right hand commanded 8 cm into a fixed table top (hand_press: measured 2026-12-21,
+    peak wrist force 381 N at the impact, yield 13 cm, feet slid 0.7 / 1.5 cm, no fall).
+    Without the press limit the same command throws the robot off its feet (1132 N at the
+    wrist, a fall at 3.1 s)."""
+    limited = RunSimulation(LoadScenario("hand_press"))
+    assert not limited["fell"], limited["fall_reason"]
+    assert "RARM_MIDDLE_LINK0/table" in limited["contacts"]["scene"]
+    assert limited["hand_yield_max_m"]["right"] > 0.05
+    assert limited["hand_yield_max_m"]["left"] == 0.0
+    assert limited["contacts"]["peak_wrist_force"]["right"]["force_n"] < 600.0
+    assert max(limited["contacts"]["foot_slide_m"].values()) < 0.04
+    scenario = LoadScenario("hand_press")
+    scenario.controller.hand_press_limit_n = float("inf")
+    free = RunSimulation(scenario)
+    assert free["fell"]
+    assert free["contacts"]["peak_wrist_force"]["right"]["force_n"] > 900.0

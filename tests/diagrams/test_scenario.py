@@ -37,6 +37,10 @@ def test_malformed_yaml_and_bad_values():
         LoadScenarioFromString("name: [x", source="my.yaml")
     with pytest.raises(ScenarioError, match="my.yaml: .*could not convert"):
         LoadScenarioFromString("duration_s: abc", source="my.yaml")
+    with pytest.raises(ScenarioError, match=r"controller\.hand_press_limit_n"):
+        LoadScenarioFromString("controller: {hand_press_limit_n: -1.0}", source="my.yaml")
+    unlimited = LoadScenarioFromString("controller: {hand_press_limit_n: .inf}")
+    assert unlimited.controller.hand_press_limit_n == float("inf")
     with pytest.raises(ScenarioError, match=r"objects\[0\]\.kind"):
         LoadScenarioFromString("objects: [{kind: piano}]", source="my.yaml")
     with pytest.raises(ScenarioError, match="time_step"):

@@ -251,3 +251,85 @@ def test_hands_pushed_up_lean_the_robot_at_most_the_limit_and_a_carried_load_is_
     else:
         assert free[0] < -0.02
         np.testing.assert_allclose(limited, free, atol=1e-9)
+
+
+def _PushRightHand(dut, context, x, push_up):
+    """The right wrist reads the hand's own weight and ``push_up`` newtons of the
+    environment pushing the hand up (negative: a load pulling it down)."""
+    plant = dut._plant
+    plant_context = plant.CreateDefaultContext()
+    plant.SetPositionsAndVelocities(plant_context, x)
+    R_WS = dut._hand_bodies[1].EvalPoseInWorld(plant_context).rotation().matrix()
+    f_W = np.array([0.0, 0.0, -2.2 * 9.81 + push_up])
+    dut.GetInputPort("right_wrist_wrench_measured").FixValue(context, np.r_[R_WS.T @ f_W, 0, 0, 0])
+
+
+def _RightHandHeight(dut, x, q):
+    """The right hand frame's world position with the base and legs of ``x`` and the arms of ``q``."""
+    plant, joints = dut._plant, dut.joints
+    plant_context = plant.CreateDefaultContext()
+    positions = x[: plant.num_positions()].copy()
+    arms = [i for i, name in enumerate(joints.names) if "ARM" in name]
+    positions[joints.q_index[arms]] = q[arms]
+    plant.SetPositions(plant_context, positions)
+    return dut._hands[1].CalcPoseInWorld(plant_context).translation()
+
+
+def test_a_hand_pushed_up_past_the_press_limit_yields_upward_and_returns_when_the_push_ends(standing):
+    """400 N pushing the right hand up, 250 N over the 150 N press limit: its yield grows at
+    hand_press_yield_rate x 250 N = 0.25 m/s (the press filter starts at the first reading), and the
+    commanded right arm lifts the hand by the yield, straight up; the left arm keeps its
+    command exactly. With the push gone, the yield shrinks at 0.15 m/s to zero and the arm's
+    target is the command again."""
+    joints, q0, x0 = standing
+    fsc = FootStepCommander(q_initial=q0)
+    mode = fsc.get_output_port().Eval(fsc.CreateDefaultContext())
+    dut = WholeBodyController(q0, x0)
+    assert dut.params.hand_press_limit == 150.0
+    context = _Fixed(dut, q0, x0, mode)
+    _PushRightHand(dut, context, x0, 400.0)
+    simulator = Simulator(dut, context)
+    simulator.AdvanceTo(0.3)
+    status = dut.GetOutputPort("status").Eval(context)
+    assert status.hand_yield_m[0] == 0.0
+    assert status.hand_yield_m[1] == pytest.approx(0.25 * 0.3, rel=0.05), status.hand_yield_m
+    assert status.hand_press_n[1] == pytest.approx(400.0, abs=1.0)
+    q_target = dut.GetOutputPort("desired_state").Eval(context)[: joints.num_joints]
+    lift = _RightHandHeight(dut, x0, q_target) - _RightHandHeight(dut, x0, q0)
+    assert lift[2] == pytest.approx(status.hand_yield_m[1], rel=0.1), lift
+    assert np.hypot(lift[0], lift[1]) < 0.1 * lift[2], lift
+    left = [i for i, name in enumerate(joints.names) if name.startswith("LARM_")]
+    np.testing.assert_array_equal(q_target[left], q0[left])
+    # The push ends: the yield returns to zero, the arm to its command.
+    _PushRightHand(dut, context, x0, 0.0)
+    simulator.AdvanceTo(1.5)
+    status = dut.GetOutputPort("status").Eval(context)
+    assert status.hand_yield_m == (0.0, 0.0)
+    q_target = dut.GetOutputPort("desired_state").Eval(context)[: joints.num_joints]
+    right = [i for i, name in enumerate(joints.names) if name.startswith("RARM_")]
+    np.testing.assert_allclose(q_target[right], q0[right], atol=1e-12)
+
+
+def test_the_feedforward_carries_a_held_load_whole_and_of_a_push_at_most_the_press_limit(standing):
+    """The arm's feedforward torque for a push of 400 N is that of the 150 N limit (fed
+    forward whole, the push would make the arm press back as hard as it is pushed); for a
+    400 N load pulling the hand down it is the same with the limit as without one."""
+    from wbil.systems.whole_body_controller import WholeBodyControllerParams
+
+    joints, q0, x0 = standing
+    fsc = FootStepCommander(q_initial=q0)
+    mode = fsc.get_output_port().Eval(fsc.CreateDefaultContext())
+    right = [i for i, name in enumerate(joints.names) if name.startswith("RARM_")]
+
+    def ArmTorque(push_up, limit):
+        dut = WholeBodyController(q0, x0, WholeBodyControllerParams(hand_press_limit=limit))
+        context = _Fixed(dut, q0, x0, mode)
+        _PushRightHand(dut, context, x0, push_up)
+        Simulator(dut, context).AdvanceTo(1.5)
+        return dut.GetOutputPort("actuation").Eval(context)[right]
+
+    at_limit = ArmTorque(150.0, 150.0)
+    np.testing.assert_allclose(ArmTorque(400.0, 150.0), at_limit, atol=1e-3)
+    whole = ArmTorque(400.0, np.inf)
+    assert np.max(np.abs(whole - at_limit)) > 10.0  # 250 N more through the arm's Jacobian
+    np.testing.assert_array_equal(ArmTorque(-400.0, 150.0), ArmTorque(-400.0, np.inf))
