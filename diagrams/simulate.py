@@ -229,6 +229,26 @@ class ContactMonitor:
         }
 
 
+class HandPressRecorder:
+    """The WholeBodyController's press limit over a run (WholeBodyControllerParams.
+    hand_press_limit), from its status: the largest upward push on each hand (N) and how far
+    that hand yielded (m). RunTask and BalanceRecorder report it as ``hand_press``."""
+
+    def __init__(self):
+        self._press, self._yield = [0.0, 0.0], [0.0, 0.0]
+
+    def Sample(self, status):
+        for k in range(2):
+            self._press[k] = max(self._press[k], float(status.hand_press_n[k]))
+            self._yield[k] = max(self._yield[k], float(status.hand_yield_m[k]))
+
+    def Summary(self) -> dict:
+        return {
+            "press_max_n": {"left": round(self._press[0], 1), "right": round(self._press[1], 1)},
+            "yield_max_m": {"left": round(self._yield[0], 4), "right": round(self._yield[1], 4)},
+        }
+
+
 class BalanceRecorder:
     """Balance metrics of a run with the WholeBodyController, sampled by RunSimulation.
 
@@ -247,9 +267,7 @@ class BalanceRecorder:
         self.com_margins, self.zmp_margins, self.single_time = [], [], 0.0
         self.first_status = None
         self.status = None
-        # The largest upward push on each hand (N) and its press-limit yield (m) the WBC saw.
-        self.hand_press_max = [0.0, 0.0]
-        self.hand_yield_max = [0.0, 0.0]
+        self.hand_press = HandPressRecorder()
         # Time series for plots (see TraceBalance).
         self.trace = {key: [] for key in ("t", "p_WCom", "p_WZmp", "p_WCom_target", "polygon", "phase")}
 
@@ -260,9 +278,7 @@ class BalanceRecorder:
         status = self._wbc.GetOutputPort("status").Eval(self._wbc.GetMyContextFromRoot(root))
         self.first_status = self.first_status or status
         self.status = status
-        for k in range(2):
-            self.hand_press_max[k] = max(self.hand_press_max[k], float(status.hand_press_n[k]))
-            self.hand_yield_max[k] = max(self.hand_yield_max[k], float(status.hand_yield_m[k]))
+        self.hand_press.Sample(status)
         loaded = []
         for side, frame in zip(("left", "right"), self._feet, strict=True):
             wrench = self._station.GetOutputPort(f"{side}_ankle_wrench_measured").Eval(station_context)
@@ -298,10 +314,7 @@ class BalanceRecorder:
             "wbc_fell": bool(status.fell),
             "com_offset_load_m": [float(v) for v in status.com_offset_load],
             "robot_com_shift_x_m": float(status.p_WCom[0] - self.first_status.p_WCom[0]),
-            # WholeBodyControllerParams.hand_press_limit: the largest upward push on each
-            # hand (N) and how far the limit made that hand yield (m).
-            "hand_press_max_n": {"left": round(self.hand_press_max[0], 1), "right": round(self.hand_press_max[1], 1)},
-            "hand_yield_max_m": {"left": round(self.hand_yield_max[0], 4), "right": round(self.hand_yield_max[1], 4)},
+            "hand_press": self.hand_press.Summary(),
         }
 
 

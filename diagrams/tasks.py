@@ -232,7 +232,7 @@ def RunTask(
     and metrics, falls, the real-time factor and the WBC's step time. Every
     ``MONITOR_PERIOD`` the task monitor and each of ``samplers`` (objects with
     ``Sample(root)``) sample the run."""
-    from wbil.diagrams.simulate import MONITOR_PERIOD, SimulateWithFallMonitor
+    from wbil.diagrams.simulate import MONITOR_PERIOD, HandPressRecorder, SimulateWithFallMonitor
 
     root = simulator.get_mutable_context()
     if realtime:
@@ -243,9 +243,7 @@ def RunTask(
     wbc_context = wbc.GetMyContextFromRoot(root)
     simulator.Initialize()
     wbc_ms = []
-    # The WBC's press limit (WholeBodyControllerParams.hand_press_limit): the largest upward
-    # push on each hand (N) and how far that hand yielded (m).
-    press = {"press_max_n": [0.0, 0.0], "yield_max_m": [0.0, 0.0]}
+    press = HandPressRecorder()
 
     def Sample(root):
         monitor.Sample(root, MONITOR_PERIOD)
@@ -253,9 +251,7 @@ def RunTask(
             sampler.Sample(root)
         status = wbc.GetOutputPort("status").Eval(wbc_context)
         wbc_ms.append(status.step_ms)
-        for k in range(2):
-            press["press_max_n"][k] = max(press["press_max_n"][k], float(status.hand_press_n[k]))
-            press["yield_max_m"][k] = max(press["yield_max_m"][k], float(status.hand_yield_m[k]))
+        press.Sample(status)
 
     run = SimulateWithFallMonitor(simulator, diagram, info, duration, Sample, meshcat, html_path, progress)
     fell, fall_time, fall_reason, wall = run.fell, run.fall_time, run.fall_reason, run.wall_time
@@ -272,13 +268,8 @@ def RunTask(
         "metrics": metrics,
         # What the robot touched, its feet's slide and its wrists' peak force (simulate.py ContactMonitor).
         "contacts": run.contacts,
-        "hand_press": {
-            key: {
-                "left": round(values[0], 4 if key == "yield_max_m" else 1),
-                "right": round(values[1], 4 if key == "yield_max_m" else 1),
-            }
-            for key, values in press.items()
-        },
+        # The WBC's press limit: the largest upward push on each hand and its yield.
+        "hand_press": press.Summary(),
         "timing_ms": {"wbc_p50": wbc_p50, "wbc_p95": wbc_p95},
         "objects": [{"kind": o.kind, "xyz": [float(x) for x in o.X_WObject.translation()]} for o in info.objects],
     }

@@ -80,8 +80,8 @@ def test_a_hand_pressed_into_a_table_yields_at_the_press_limit_and_the_robot_sta
     limited = RunSimulation(LoadScenario("hand_press"))
     assert not limited["fell"], limited["fall_reason"]
     assert "RARM_MIDDLE_LINK0/table" in limited["contacts"]["scene"]
-    assert limited["hand_yield_max_m"]["right"] > 0.05
-    assert limited["hand_yield_max_m"]["left"] == 0.0
+    assert limited["hand_press"]["yield_max_m"]["right"] > 0.05
+    assert limited["hand_press"]["yield_max_m"]["left"] == 0.0
     assert limited["contacts"]["peak_wrist_force"]["right"]["force_n"] < 600.0
     assert max(limited["contacts"]["foot_slide_m"].values()) < 0.04
     scenario = LoadScenario("hand_press")
