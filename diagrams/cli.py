@@ -312,6 +312,17 @@ def train(
     state_loss_weight: float | None = typer.Option(
         None, help="weight of the state part of the PB-LSTM loss, >= 0 (1: MSE over s and u; default: the config's)"
     ),
+    onset_weight: float | None = typer.Option(
+        None,
+        help="extra loss weight w >= 0 of the first steps of the demonstrator's motion after each of its "
+        "stops (each weighs 1 + w; 0: off; default: the scenario's training.onset_weight, else the config's)",
+    ),
+    onset_stops: str | None = typer.Option(
+        None,
+        help="the stops whose onsets --onset-weight weighs: all, grasp (the fingers closed) or body (the "
+        "onsets that move no finger, not the close); default: the scenario's training.onset_stops, else the "
+        "config's",
+    ),
     encoder: str | None = typer.Option(
         None, help="autoencoder encoder: conv (linear code) or keypoints (spatial soft-argmax); default: the config's"
     ),
@@ -374,6 +385,16 @@ def train(
         if command_hold_joints not in COMMAND_HOLD_JOINTS:
             _Fail(f"--command-hold-joints {command_hold_joints!r} is not one of {', '.join(COMMAND_HOLD_JOINTS)}")
         config.command_hold_joints = command_hold_joints
+    if onset_weight is not None:
+        if not (onset_weight >= 0.0 and math.isfinite(onset_weight)):
+            _Fail(f"--onset-weight {onset_weight} must be a finite number >= 0")
+        config.onset_weight = onset_weight
+    if onset_stops is not None:
+        from wbil.learning.config import ONSET_STOPS
+
+        if onset_stops not in ONSET_STOPS:
+            _Fail(f"--onset-stops {onset_stops!r} is not one of {', '.join(ONSET_STOPS)}")
+        config.onset_stops = onset_stops
     if state_loss_weight is not None:
         if not (state_loss_weight >= 0.0 and math.isfinite(state_loss_weight)):
             _Fail(f"--state-loss-weight {state_loss_weight} must be a finite number >= 0")
@@ -403,6 +424,8 @@ def train(
         "command_hold_joints": command_hold_joints,
         "layout_latent_weight": layout_latent,
         "layout_latent_target": layout_latent_target,
+        "onset_weight": onset_weight,
+        "onset_stops": onset_stops,
     }
     for name, value in settings.items():
         if given[name] is None:
@@ -455,7 +478,14 @@ def TaskTrainingSettings(data_dirs: list[str]) -> tuple[dict, list[str]]:
 
 
 # The TrainConfig fields a scenario's ``training`` block may set (TrainingConfig).
-TRAINING_SETTINGS = ("command_hold", "command_hold_joints", "layout_latent_weight", "layout_latent_target")
+TRAINING_SETTINGS = (
+    "command_hold",
+    "command_hold_joints",
+    "layout_latent_weight",
+    "layout_latent_target",
+    "onset_weight",
+    "onset_stops",
+)
 
 
 def _TeleopWorker(job):

@@ -182,6 +182,12 @@ class TrainingConfig:
     # TrainConfig.layout_latent_target: "place", or "place_and_grasp_offset" (the cloth's
     # tab offset from the grasp point too).
     layout_latent_target: str | None = None
+    # TrainConfig.onset_weight: the extra loss weight of the demonstrator's motion onsets
+    # after its stops (the cloth's stall after the grasp, docs/learning.md "The onset
+    # weight"), and TrainConfig.onset_stops: at "all" its stops, the "grasp" ones or the
+    # "body" ones (not the close).
+    onset_weight: float | None = None
+    onset_stops: str | None = None
 
 
 @dataclass
@@ -337,6 +343,14 @@ def _Validate(scenario: Scenario, source: str):
     target = scenario.training.layout_latent_target
     if target is not None and target not in LAYOUT_LATENT_TARGETS:
         fail("training.layout_latent_target", f"'{target}' is not one of {list(LAYOUT_LATENT_TARGETS)}")
+    onset = scenario.training.onset_weight
+    if onset is not None and not (onset >= 0.0 and math.isfinite(onset)):
+        fail("training.onset_weight", "must be a finite number >= 0")
+    from wbil.learning.config import ONSET_STOPS
+
+    stops = scenario.training.onset_stops
+    if stops is not None and stops not in ONSET_STOPS:
+        fail("training.onset_stops", f"'{stops}' is not one of {list(ONSET_STOPS)}")
     from wbil.models.jaxon import JOINT_NAMES
 
     if controller.hfpg_arms_pelvis not in ("balance", "opg"):

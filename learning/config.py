@@ -24,6 +24,7 @@ COMMAND_INPUT = "command_input"  # the input u_t where it differs (a corrective 
 MASK = "mask"  # 1 where a time step is real data (sequences are padded to one length)
 DEMO_INDEX = "demo_index"  # row of the parametric bias table
 AT_STOP = "at_stop"  # True at the steps of a stop of the demonstrator (TrainConfig.command_hold_joints)
+TARGET_WEIGHT = "target_weight"  # the loss weight of each step as a target (TrainConfig.onset_weight)
 
 
 # TrainConfig.command_hold_joints: which joints' input commands the command hold holds.
@@ -31,6 +32,10 @@ COMMAND_HOLD_JOINTS = ("all", "hands", "hands_and_stops", "hands_and_grasp_stops
 # The choices that hold every joint at some of the demonstrator's stops (PBLSTMLoss's
 # command_hold_at_stops): at all of them, or at those with the fingers closed only.
 COMMAND_HOLD_AT_STOPS = ("hands_and_stops", "hands_and_grasp_stops")
+# TrainConfig.onset_stops: at which of the demonstrator's stops the onset weight weighs the
+# next motion's first steps: all of them, those with the fingers closed (the grasp's wait),
+# or those whose next motion is the body's and not the fingers' (not the close).
+ONSET_STOPS = ("all", "grasp", "body")
 # TrainConfig.layout_latent_target: what the layout supervision ties latent numbers to.
 LAYOUT_LATENT_TARGETS = ("place", "place_and_grasp_offset")
 
@@ -172,6 +177,27 @@ class TrainConfig:
     # command that follows the object's place is a small share of it (docs/learning.md,
     # "The cloth's reach from the start pose"); below 1 the command counts more.
     state_loss_weight: float = 1.0
+    # Onset weight (0: off, every target step weighs the same, the paper's MSE). At a stop
+    # of the demonstrator (learning/stall_probe.py FindStops) the input command is still,
+    # and the first ``onset_steps`` targets after it are the next motion's onset: the one
+    # transition that the network cannot copy from its input command, since there the
+    # command has not moved yet. Teacher-forced, those few steps are a small share of the
+    # loss (4 % of the cloth's steps), and a network that copies the onset from the step
+    # after it loses little; in closed loop its inputs only move when it moves, and it
+    # stays at the stop for ever (the cloth's stall after the grasp, docs/learning.md "The
+    # cloth's pull"). With w > 0 each such target step weighs 1 + w in the MSE (the mean
+    # over the window is then a weighted mean): the keyframe weighting of Wen et al.
+    # (ICML 2021, "Keyframe-Focused Visual Imitation Learning") against the copycat
+    # problem, with the keyframes at the demonstrator's motion onsets. Nothing is hidden
+    # from the inputs, unlike the command hold. ``onset_stops``: "all" the stops;
+    # "grasp", those with the fingers closed at the stop's first step (StopSteps'
+    # closed_only: the wait with the tab in the fingers before the pull); "body", those
+    # whose onset does not move the fingers (not the close: with the finger-only command
+    # hold the close is timed from memory, and weighted too it came before the hand had
+    # settled at the tab).
+    onset_weight: float = 0.0
+    onset_steps: int = 2
+    onset_stops: str = "all"
     # Gradient norm clip.
     grad_clip: float = 1.0
     # Layout supervision of the image latent (0: off, the paper's autoencoder). With a

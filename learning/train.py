@@ -48,8 +48,10 @@ from wbil.learning.config import (
     COMMAND_INPUT,
     DEMO_INDEX,
     MASK,
+    ONSET_STOPS,
     STATE,
     SUMMARY_FILE,
+    TARGET_WEIGHT,
     PBLSTMConfig,
     TrainConfig,
 )
@@ -74,6 +76,9 @@ class Sequences:
     # (K, T_max) bool: True at the steps of a stop of the demonstrator (StopSteps); None:
     # not known.
     at_stop: torch.Tensor | None = None
+    # (K, T_max) float32: the loss weight of each step as a target (OnsetWeights); None:
+    # every step weighs 1.
+    target_weight: torch.Tensor | None = None
 
     def Batch(self, demo_index: torch.Tensor, start: int, stop: int) -> dict[str, torch.Tensor]:
         batch = {
@@ -86,6 +91,8 @@ class Sequences:
             batch[COMMAND_INPUT] = self.command_input[demo_index, start:stop]
         if self.at_stop is not None:
             batch[AT_STOP] = self.at_stop[demo_index, start:stop]
+        if self.target_weight is not None:
+            batch[TARGET_WEIGHT] = self.target_weight[demo_index, start:stop]
         return batch
 
 
@@ -394,6 +401,50 @@ def StopSteps(episodes: list[Episode], idle_end_steps: int = 0, closed_only: boo
     return flags
 
 
+# The most a finger command may move over an onset that OnsetWeights' "body" keeps (rad).
+ONSET_FINGER_RAD = 0.01
+
+
+def OnsetWeights(
+    episodes: list[Episode], weight: float, onset_steps: int, idle_end_steps: int = 0, stops: str = "all"
+) -> list[np.ndarray]:
+    """Per episode, the loss weight of each step as a target (and of each of the
+    ``idle_end_steps`` padded steps: 1): 1 + ``weight`` at the first ``onset_steps`` steps
+    of the motion after each stop of its command (stall_probe.FindStops: a stop
+    Stop(start, end) is still up to q[end], and the targets q[end + 1], ... are the onset),
+    1 elsewhere (TrainConfig.onset_weight). ``stops``: "all"; "grasp" for the stops with
+    the fingers closed only (StopSteps' closed_only); "body" for those whose onset moves
+    no finger command (a whole-body command, JOINT_NAMES order) by more than
+    ONSET_FINGER_RAD over its ``onset_steps`` (the close is a finger onset)."""
+    if stops not in ONSET_STOPS:
+        raise ValueError(f"onset_stops {stops!r} is not one of {', '.join(ONSET_STOPS)}")
+    if not (weight >= 0.0 and math.isfinite(weight)):
+        raise ValueError(f"onset_weight {weight} must be a finite number >= 0")
+    if onset_steps < 1:
+        raise ValueError(f"onset_steps {onset_steps} must be at least 1")
+    closed = StopSteps(episodes, idle_end_steps, closed_only=True) if stops == "grasp" else None
+    fingers = [JOINT_NAMES.index(name) for name in HAND_JOINT_NAMES]
+    weights = []
+    for k, episode in enumerate(episodes):
+        w = np.ones(len(episode.time) + max(0, idle_end_steps), dtype=np.float32)
+        if len(episode.time) >= 3:
+            period = float(np.median(np.diff(episode.time)))
+            q = np.asarray(episode.q_command, dtype=float)
+            if stops == "body" and q.shape[1] != len(JOINT_NAMES):
+                raise ValueError(f"onset_stops 'body' needs the whole-body command ({len(JOINT_NAMES)} joints)")
+            for stop in FindStops(q, period):
+                if closed is not None and not closed[k][stop.start]:
+                    continue
+                end = min(stop.end + 1 + onset_steps, len(episode.time))
+                if stops == "body":
+                    finger_motion = np.abs(q[stop.end + 1 : end, fingers] - q[stop.end, fingers]).max()
+                    if finger_motion > ONSET_FINGER_RAD:
+                        continue
+                w[stop.end + 1 : end] = 1.0 + weight
+        weights.append(w)
+    return weights
+
+
 def InputCommands(episodes: list[Episode]) -> list[np.ndarray] | None:
     """The input u_t of every episode: q_executed for corrective episodes, q_command for
     demonstrations; None when no episode is corrective (inputs = targets)."""
@@ -446,10 +497,12 @@ def MakeSequences(
     command_normalizer: Normalizer,
     input_commands: list[np.ndarray] | None = None,
     at_stop: list[np.ndarray] | None = None,
+    target_weights: list[np.ndarray] | None = None,
 ) -> Sequences:
     """Normalized, zero-padded sequences with their mask; ``input_commands`` (normalized
     with the commands' statistics) are the input u_t where they differ from the targets;
-    ``at_stop`` (StopSteps) marks the demonstrator's stops."""
+    ``at_stop`` (StopSteps) marks the demonstrator's stops; ``target_weights``
+    (OnsetWeights) weigh each step as a target."""
     lengths = [len(s) for s in states]
     count, longest = len(states), max(lengths)
     state = torch.zeros(count, longest, states[0].shape[1])
@@ -473,7 +526,14 @@ def MakeSequences(
             if len(flags) != lengths[k]:
                 raise ValueError(f"sequence {k}: {len(flags)} stop flags for {lengths[k]} steps")
             stops[k, : len(flags)] = torch.from_numpy(np.asarray(flags, dtype=bool))
-    return Sequences(state, command, mask, lengths, command_input, stops)
+    weight = None
+    if target_weights is not None:
+        weight = torch.ones(count, longest)
+        for k, w in enumerate(target_weights):
+            if len(w) != lengths[k]:
+                raise ValueError(f"sequence {k}: {len(w)} target weights for {lengths[k]} steps")
+            weight[k, : len(w)] = torch.from_numpy(np.asarray(w, dtype=np.float32))
+    return Sequences(state, command, mask, lengths, command_input, stops, weight)
 
 
 def _MaskedMse(prediction: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -592,6 +652,8 @@ def _FreeRunPredictions(model, pb, inputs_s, inputs_u, hidden, input_noise, gene
 def _WindowLoss(model, batch, predicted_s, predicted_u, hidden, state_weight=1.0):
     state, command, mask = batch[STATE], batch[COMMAND], batch[MASK]
     target_mask = mask[:, 1:]
+    if TARGET_WEIGHT in batch:  # TrainConfig.onset_weight: a weighted mean over the targets
+        target_mask = target_mask * batch[TARGET_WEIGHT][:, 1:]
     dims = model.output_dim
     state_loss = _MaskedMse(predicted_s, state[:, 1:], target_mask)
     command_loss = _MaskedMse(predicted_u, command[:, 1:], target_mask)
@@ -759,8 +821,10 @@ def FreeRun(model: PBLSTM, sequences: Sequences, k: int, recorded_state: bool = 
 
 @torch.no_grad()
 def TeacherForcedMse(model: PBLSTM, sequences: Sequences) -> float:
-    """Next-step MSE (normalized units) over every demonstration, without input noise."""
+    """Next-step MSE (normalized units) over every demonstration, without input noise, every
+    step weighing the same (the onset weight, a training objective, is left out)."""
     batch = sequences.Batch(torch.arange(sequences.state.shape[0]), 0, sequences.state.shape[1])
+    batch.pop(TARGET_WEIGHT, None)
     loss, _ = PBLSTMLoss(model, batch)
     return float(loss)
 
@@ -783,6 +847,7 @@ def Train(
     that the latent is also right on the scenes the policy's own motions make."""
     config = config or TrainConfig()
     CommandHoldDims(config.command_hold_joints, len(JOINT_NAMES))  # a bad name fails before the work
+    OnsetWeights([], config.onset_weight, config.onset_steps, stops=config.onset_stops)  # and a bad onset setting
     supervised_dims = LayoutTargetDims(config.layout_latent_target)
     if supervised_dims > config.autoencoder.latent_dim:
         raise ValueError(
@@ -887,7 +952,14 @@ def _Train(
         inputs = PadIdleEnd(inputs, inputs, config.idle_end_steps)[0]  # the executed command rests too
     closed_only = config.command_hold_joints == "hands_and_grasp_stops"
     at_stop = StopSteps(episodes, config.idle_end_steps, closed_only=closed_only)
-    sequences = MakeSequences(padded_states, padded_commands, state_normalizer, command_normalizer, inputs, at_stop)
+    target_weights = None
+    if config.onset_weight > 0:
+        target_weights = OnsetWeights(
+            episodes, config.onset_weight, config.onset_steps, config.idle_end_steps, config.onset_stops
+        )
+    sequences = MakeSequences(
+        padded_states, padded_commands, state_normalizer, command_normalizer, inputs, at_stop, target_weights
+    )
     timings["encode_s"] = time.monotonic() - t
 
     lstm_budget = max(1.0, budget_end - config.reserve_s - time.monotonic())

@@ -175,6 +175,8 @@ def test_probe_and_train_options_give_clear_errors(tmp_path):
         ("--layout-latent", "-1", "--layout-latent -1.0 must be a finite number >= 0"),
         ("--command-hold-joints", "arms", "--command-hold-joints 'arms' is not one of all, hands"),
         ("--layout-latent-target", "hand", "--layout-latent-target 'hand' is not one of place, place_and_grasp"),
+        ("--onset-weight", "-2", "--onset-weight -2.0 must be a finite number >= 0"),
+        ("--onset-stops", "some", "--onset-stops 'some' is not one of all, grasp, body"),
     ):
         result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), option, value)
         assert result.returncode == 2, result
@@ -247,6 +249,13 @@ def test_train_takes_the_tasks_training_settings_from_the_demonstrations_scenari
         "layout_latent_target": "place_and_grasp_offset",
     }
     assert TaskTrainingSettings([Data("hands", [str(hands)])]) == (settings, [str(hands)])
+    # And the onset weight.
+    onset = tmp_path / "onset.scenario.yaml"
+    onset.write_text("name: onset\ntraining: {onset_weight: 5.0, onset_stops: body}\n")
+    assert TaskTrainingSettings([Data("onset", [str(onset)])]) == (
+        {"onset_weight": 5.0, "onset_stops": "body"},
+        [str(onset)],
+    )
 
 
 def _ProbeData(tmp_path, length):

@@ -85,6 +85,14 @@ def test_controller_opg_settings_are_checked():
     assert LoadScenarioFromString("name: x").training.layout_latent_target is None
     with pytest.raises(ScenarioError, match=r"training\.layout_latent_target.*'hand' is not one of"):
         LoadScenarioFromString("training: {layout_latent_target: hand}")
+    onset = LoadScenarioFromString("training: {onset_weight: 5.0, onset_stops: grasp}").training
+    assert (onset.onset_weight, onset.onset_stops) == (5.0, "grasp")
+    assert LoadScenarioFromString("name: x").training.onset_weight is None
+    for bad in ("-1.0", ".nan", ".inf"):
+        with pytest.raises(ScenarioError, match=r"training\.onset_weight"):
+            LoadScenarioFromString(f"training: {{onset_weight: {bad}}}")
+    with pytest.raises(ScenarioError, match=r"training\.onset_stops.*'some' is not one of"):
+        LoadScenarioFromString("training: {onset_stops: some}")
     with pytest.raises(ScenarioError, match=r"controller\.opg_joint_limits\.KNEE': unknown joint"):
         LoadScenarioFromString("controller: {opg_joint_limits: {KNEE: [0.25, 1.0]}}")
     with pytest.raises(ScenarioError, match=r"controller\.opg_joint_limits\.RLEG_JOINT3"):

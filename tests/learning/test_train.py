@@ -550,6 +550,109 @@ def test_state_loss_weight_scales_the_state_part_of_the_loss():
     assert torch.allclose(half, (0.5 * info["state_loss"] * state_dims + info["command_loss"] * command_dims) / dims)
 
 
+def test_onset_weights_weigh_the_first_steps_of_the_motion_after_each_stop():
+    from wbil.learning.config import TARGET_WEIGHT
+    from wbil.learning.train import OnsetWeights
+    from wbil.models.jaxon import HAND_JOINT_NAMES, JOINT_NAMES
+
+    episode = MakeSyntheticEpisode(length=60, seed=0)
+    # As in the closed-only stop test: a stop at steps 10-17 with the fingers open, the
+    # close, a stop at 25-33 with them closed, then the pull.
+    body = np.concatenate([0.05 * np.arange(10), np.full(8, 0.5), 0.5 + 0.05 * np.arange(1, 9), np.full(8, 0.9)])
+    body = np.concatenate([body, 0.9 + 0.05 * np.arange(1, 60 - len(body) + 1)])
+    command = np.repeat(body[:, None], len(JOINT_NAMES), axis=1)
+    fingers = [JOINT_NAMES.index(name) for name in HAND_JOINT_NAMES]
+    command[:, fingers] = 0.0
+    command[18:26, fingers[0]] = np.linspace(0.2, 1.3, 8)
+    command[26:, fingers[0]] = 1.3
+    episode.q_command = command.astype(np.float32)
+    (every,) = OnsetWeights([episode], 4.0, 2, idle_end_steps=3)
+    # Still up to q[17] and q[33]: the onsets are the targets q[18], q[19] and q[34], q[35].
+    assert len(every) == 63 and every.dtype == np.float32
+    assert np.flatnonzero(every != 1.0).tolist() == [18, 19, 34, 35] and set(every[[18, 19, 34, 35]]) == {5.0}
+    (grasp,) = OnsetWeights([episode], 4.0, 3, stops="grasp")
+    assert np.flatnonzero(grasp != 1.0).tolist() == [34, 35, 36]
+    # "body": the first stop's onset starts the close (a finger moves), the second's the pull.
+    (body,) = OnsetWeights([episode], 4.0, 2, stops="body")
+    assert np.flatnonzero(body != 1.0).tolist() == [34, 35]
+    short = dataclasses.replace(episode, q_command=episode.q_command[:, :3])
+    with pytest.raises(ValueError, match="whole-body command"):
+        OnsetWeights([short], 4.0, 2, stops="body")
+    assert np.flatnonzero(OnsetWeights([short], 4.0, 2)[0] != 1.0).tolist() == [18, 19, 34, 35]
+    assert not (OnsetWeights([episode], 0.0, 2)[0] != 1.0).any()
+    for bad, match in (
+        ({"weight": -1.0}, "onset_weight"),
+        ({"weight": float("nan")}, "onset_weight"),
+        ({"onset_steps": 0}, "onset_steps"),
+        ({"stops": "some"}, "onset_stops"),
+    ):
+        args = {"weight": 1.0, "onset_steps": 2, **bad}
+        with pytest.raises(ValueError, match=match):
+            OnsetWeights([episode], **args)
+    # The weights travel with the sequences' batches.
+    states, commands = [np.zeros((63, 2), np.float32)], [np.zeros((63, 3), np.float32)]
+    normalizers = [Normalizer.Fit(np.concatenate(x), 1e-2) for x in (states, commands)]
+    sequences = MakeSequences(states, commands, *normalizers, target_weights=[every])
+    assert sequences.Batch(torch.tensor([0]), 17, 21)[TARGET_WEIGHT].tolist() == [[1.0, 5.0, 5.0, 1.0]]
+    with pytest.raises(ValueError, match="62 target weights for 63 steps"):
+        MakeSequences(states, commands, *normalizers, target_weights=[every[:-1]])
+    # The reported teacher-forced MSE is the plain one, whatever the training weighed.
+    rng = np.random.default_rng(0)
+    states, commands = [rng.normal(size=(63, 2)).astype(np.float32)], [rng.normal(size=(63, 3)).astype(np.float32)]
+    normalizers = [Normalizer.Fit(np.concatenate(x), 1e-2) for x in (states, commands)]
+    plain = MakeSequences(states, commands, *normalizers)
+    weighted = MakeSequences(states, commands, *normalizers, target_weights=[every])
+    model = _SmallModel(count=1, state_dim=2, command_dim=3)
+    assert TeacherForcedMse(model, weighted) == TeacherForcedMse(model, plain)
+
+
+def test_target_weights_make_the_loss_a_weighted_mean_over_the_target_steps():
+    from wbil.learning.config import TARGET_WEIGHT
+    from wbil.learning.train import PBLSTMLoss
+
+    batch, model = _Window(count=2, length=5), _SmallModel(count=2)
+    _, plain = PBLSTMLoss(model, batch)
+    weight = torch.ones(2, 5)
+    weight[0, 3] = 7.0  # target step 2 of the first sequence (its input is step 2)
+    _, weighted = PBLSTMLoss(model, {**batch, TARGET_WEIGHT: weight})
+    with torch.no_grad():
+        predicted_s, predicted_u, _ = model(batch["state"][:, :-1], batch["command"][:, :-1], model.pb)
+    errors = ((predicted_u - batch["command"][:, 1:]) ** 2).mean(dim=-1)  # (2, 4) per target step
+    w = weight[:, 1:]
+    assert torch.allclose(plain["command_loss"], errors.mean())
+    assert torch.allclose(weighted["command_loss"], (errors * w).sum() / w.sum())
+    # All ones: the paper's MSE, the same as no weights.
+    _, ones = PBLSTMLoss(model, {**batch, TARGET_WEIGHT: torch.ones(2, 5)})
+    assert torch.equal(ones["command_loss"], plain["command_loss"])
+
+
+def test_training_with_the_onset_weight_feeds_the_weights_to_every_window(tmp_path, tiny_run):
+    from wbil.learning import train as train_module
+    from wbil.learning.config import TARGET_WEIGHT
+
+    seen = []
+    original = train_module.PBLSTMLoss
+
+    def Spy(model, batch, *args, **kw):
+        if args:  # a training window
+            seen.append(TARGET_WEIGHT in batch)
+        return original(model, batch, *args, **kw)
+
+    train_module.PBLSTMLoss = Spy
+    try:
+        config = _SmallConfig(autoencoder_epochs=1, epochs=1, batch=4, seq_length=10, figures=False, onset_weight=3.0)
+        summary = Train(tiny_run[0], tmp_path, config, progress=False)
+        assert seen and all(seen)
+        assert summary["config"]["onset_weight"] == 3.0
+        seen.clear()
+        Train(tiny_run[0], tmp_path / "off", dataclasses.replace(config, onset_weight=0.0), progress=False)
+        assert seen and not any(seen)
+    finally:
+        train_module.PBLSTMLoss = original
+    with pytest.raises(ValueError, match="onset_stops"):
+        Train(tiny_run[0], tmp_path / "bad", dataclasses.replace(config, onset_stops="most"), progress=False)
+
+
 def test_pad_idle_end_repeats_the_last_frame():
     from wbil.learning.train import PadIdleEnd
 
