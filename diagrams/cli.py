@@ -379,36 +379,29 @@ def train(
             if not 0.0 <= share <= 1.0:
                 _Fail(f"--{name.replace('_', '-')} {share} is not within [0, 1]")
             setattr(config, name, share)
-    if command_hold_joints is not None:
-        from wbil.learning.config import COMMAND_HOLD_JOINTS
+    # The loss weights (finite, >= 0) and the choices: (option, value, TrainConfig field).
+    from wbil.learning.config import COMMAND_HOLD_JOINTS, LAYOUT_LATENT_TARGETS, ONSET_STOPS
 
-        if command_hold_joints not in COMMAND_HOLD_JOINTS:
-            _Fail(f"--command-hold-joints {command_hold_joints!r} is not one of {', '.join(COMMAND_HOLD_JOINTS)}")
-        config.command_hold_joints = command_hold_joints
-    if onset_weight is not None:
-        if not (onset_weight >= 0.0 and math.isfinite(onset_weight)):
-            _Fail(f"--onset-weight {onset_weight} must be a finite number >= 0")
-        config.onset_weight = onset_weight
-    if onset_stops is not None:
-        from wbil.learning.config import ONSET_STOPS
-
-        if onset_stops not in ONSET_STOPS:
-            _Fail(f"--onset-stops {onset_stops!r} is not one of {', '.join(ONSET_STOPS)}")
-        config.onset_stops = onset_stops
-    if state_loss_weight is not None:
-        if not (state_loss_weight >= 0.0 and math.isfinite(state_loss_weight)):
-            _Fail(f"--state-loss-weight {state_loss_weight} must be a finite number >= 0")
-        config.state_loss_weight = state_loss_weight
-    if layout_latent is not None:
-        if not (layout_latent >= 0.0 and math.isfinite(layout_latent)):
-            _Fail(f"--layout-latent {layout_latent} must be a finite number >= 0")
-        config.layout_latent_weight = layout_latent
-    if layout_latent_target is not None:
-        from wbil.learning.config import LAYOUT_LATENT_TARGETS
-
-        if layout_latent_target not in LAYOUT_LATENT_TARGETS:
-            _Fail(f"--layout-latent-target {layout_latent_target!r} is not one of {', '.join(LAYOUT_LATENT_TARGETS)}")
-        config.layout_latent_target = layout_latent_target
+    weights = (
+        ("onset-weight", onset_weight, "onset_weight"),
+        ("state-loss-weight", state_loss_weight, "state_loss_weight"),
+        ("layout-latent", layout_latent, "layout_latent_weight"),
+    )
+    for option, weight, name in weights:
+        if weight is not None:
+            if not (weight >= 0.0 and math.isfinite(weight)):
+                _Fail(f"--{option} {weight} must be a finite number >= 0")
+            setattr(config, name, weight)
+    choices = (
+        ("command-hold-joints", command_hold_joints, "command_hold_joints", COMMAND_HOLD_JOINTS),
+        ("onset-stops", onset_stops, "onset_stops", ONSET_STOPS),
+        ("layout-latent-target", layout_latent_target, "layout_latent_target", LAYOUT_LATENT_TARGETS),
+    )
+    for option, choice, name, allowed in choices:
+        if choice is not None:
+            if choice not in allowed:
+                _Fail(f"--{option} {choice!r} is not one of {', '.join(allowed)}")
+            setattr(config, name, choice)
     if corrective_gain is not None:
         if not 0.0 < corrective_gain <= 1.0:
             _Fail(f"--corrective-gain {corrective_gain} is not within (0, 1]")

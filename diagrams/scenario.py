@@ -330,27 +330,22 @@ def _Validate(scenario: Scenario, source: str):
     hold = scenario.training.command_hold
     if hold is not None and not 0.0 <= hold <= 1.0:
         fail("training.command_hold", "must be within [0, 1]")
-    from wbil.learning.config import COMMAND_HOLD_JOINTS
+    from wbil.learning.config import COMMAND_HOLD_JOINTS, LAYOUT_LATENT_TARGETS, ONSET_STOPS
 
-    joints = scenario.training.command_hold_joints
-    if joints is not None and joints not in COMMAND_HOLD_JOINTS:
-        fail("training.command_hold_joints", f"'{joints}' is not one of {list(COMMAND_HOLD_JOINTS)}")
-    layout = scenario.training.layout_latent_weight
-    if layout is not None and not (layout >= 0.0 and math.isfinite(layout)):
-        fail("training.layout_latent_weight", "must be a finite number >= 0")
-    from wbil.learning.config import LAYOUT_LATENT_TARGETS
-
-    target = scenario.training.layout_latent_target
-    if target is not None and target not in LAYOUT_LATENT_TARGETS:
-        fail("training.layout_latent_target", f"'{target}' is not one of {list(LAYOUT_LATENT_TARGETS)}")
-    onset = scenario.training.onset_weight
-    if onset is not None and not (onset >= 0.0 and math.isfinite(onset)):
-        fail("training.onset_weight", "must be a finite number >= 0")
-    from wbil.learning.config import ONSET_STOPS
-
-    stops = scenario.training.onset_stops
-    if stops is not None and stops not in ONSET_STOPS:
-        fail("training.onset_stops", f"'{stops}' is not one of {list(ONSET_STOPS)}")
+    training = scenario.training
+    for name in ("layout_latent_weight", "onset_weight"):
+        weight = getattr(training, name)
+        if weight is not None and not (weight >= 0.0 and math.isfinite(weight)):
+            fail(f"training.{name}", "must be a finite number >= 0")
+    choices = (
+        ("command_hold_joints", COMMAND_HOLD_JOINTS),
+        ("layout_latent_target", LAYOUT_LATENT_TARGETS),
+        ("onset_stops", ONSET_STOPS),
+    )
+    for name, allowed in choices:
+        choice = getattr(training, name)
+        if choice is not None and choice not in allowed:
+            fail(f"training.{name}", f"'{choice}' is not one of {list(allowed)}")
     from wbil.models.jaxon import JOINT_NAMES
 
     if controller.hfpg_arms_pelvis not in ("balance", "opg"):
