@@ -323,6 +323,12 @@ def train(
         "onsets that move no finger, not the close); default: the scenario's training.onset_stops, else the "
         "config's",
     ),
+    onset_joints: str | None = typer.Option(
+        None,
+        help="the targets --onset-weight weighs at an onset step: all (state and command) or body (the body "
+        "joints' commands, not the fingers' nor the state); default: the scenario's training.onset_joints, "
+        "else the config's",
+    ),
     encoder: str | None = typer.Option(
         None, help="autoencoder encoder: conv (linear code) or keypoints (spatial soft-argmax); default: the config's"
     ),
@@ -380,7 +386,7 @@ def train(
                 _Fail(f"--{name.replace('_', '-')} {share} is not within [0, 1]")
             setattr(config, name, share)
     # The loss weights (finite, >= 0) and the choices: (option, value, TrainConfig field).
-    from wbil.learning.config import COMMAND_HOLD_JOINTS, LAYOUT_LATENT_TARGETS, ONSET_STOPS
+    from wbil.learning.config import COMMAND_HOLD_JOINTS, LAYOUT_LATENT_TARGETS, ONSET_JOINTS, ONSET_STOPS
 
     weights = (
         ("onset-weight", onset_weight, "onset_weight"),
@@ -395,6 +401,7 @@ def train(
     choices = (
         ("command-hold-joints", command_hold_joints, "command_hold_joints", COMMAND_HOLD_JOINTS),
         ("onset-stops", onset_stops, "onset_stops", ONSET_STOPS),
+        ("onset-joints", onset_joints, "onset_joints", ONSET_JOINTS),
         ("layout-latent-target", layout_latent_target, "layout_latent_target", LAYOUT_LATENT_TARGETS),
     )
     for option, choice, name, allowed in choices:
@@ -419,6 +426,7 @@ def train(
         "layout_latent_target": layout_latent_target,
         "onset_weight": onset_weight,
         "onset_stops": onset_stops,
+        "onset_joints": onset_joints,
     }
     for name, value in settings.items():
         if given[name] is None:
@@ -478,6 +486,7 @@ TRAINING_SETTINGS = (
     "layout_latent_target",
     "onset_weight",
     "onset_stops",
+    "onset_joints",
 )
 
 

@@ -185,9 +185,11 @@ class TrainingConfig:
     # TrainConfig.onset_weight: the extra loss weight of the demonstrator's motion onsets
     # after its stops (the cloth's stall after the grasp, docs/learning.md "The onset
     # weight"), and TrainConfig.onset_stops: at "all" its stops, the "grasp" ones or the
-    # "body" ones (not the close).
+    # "body" ones (not the close); TrainConfig.onset_joints: "all" the targets of an onset
+    # step, or the "body" joints' commands only.
     onset_weight: float | None = None
     onset_stops: str | None = None
+    onset_joints: str | None = None
 
 
 @dataclass
@@ -330,7 +332,7 @@ def _Validate(scenario: Scenario, source: str):
     hold = scenario.training.command_hold
     if hold is not None and not 0.0 <= hold <= 1.0:
         fail("training.command_hold", "must be within [0, 1]")
-    from wbil.learning.config import COMMAND_HOLD_JOINTS, LAYOUT_LATENT_TARGETS, ONSET_STOPS
+    from wbil.learning.config import COMMAND_HOLD_JOINTS, LAYOUT_LATENT_TARGETS, ONSET_JOINTS, ONSET_STOPS
 
     training = scenario.training
     for name in ("layout_latent_weight", "onset_weight"):
@@ -341,6 +343,7 @@ def _Validate(scenario: Scenario, source: str):
         ("command_hold_joints", COMMAND_HOLD_JOINTS),
         ("layout_latent_target", LAYOUT_LATENT_TARGETS),
         ("onset_stops", ONSET_STOPS),
+        ("onset_joints", ONSET_JOINTS),
     )
     for name, allowed in choices:
         choice = getattr(training, name)

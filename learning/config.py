@@ -36,6 +36,9 @@ COMMAND_HOLD_AT_STOPS = ("hands_and_stops", "hands_and_grasp_stops")
 # next motion's first steps: all of them, those with the fingers closed (the grasp's wait),
 # or those whose next motion is the body's and not the fingers' (not the close).
 ONSET_STOPS = ("all", "grasp", "body")
+# TrainConfig.onset_joints: which targets of an onset step the onset weight weighs: all of
+# (s, u), or the body joints' commands only (not the fingers' nor the state).
+ONSET_JOINTS = ("all", "body")
 # TrainConfig.layout_latent_target: what the layout supervision ties latent numbers to.
 LAYOUT_LATENT_TARGETS = ("place", "place_and_grasp_offset")
 
@@ -195,9 +198,14 @@ class TrainConfig:
     # whose onset does not move the fingers (not the close: with the finger-only command
     # hold the close is timed from memory, and weighted too it came before the hand had
     # settled at the tab).
+    # ``onset_joints``: "all" weighs the whole target of an onset step (s and u); "body"
+    # only the body joints' commands, the fingers' and the state's at weight 1 (the close's
+    # timing is then learned as without the weight, while the body's hold at the close and
+    # its onsets, the pull's among them, weigh 1 + w).
     onset_weight: float = 0.0
     onset_steps: int = 2
     onset_stops: str = "all"
+    onset_joints: str = "all"
     # Gradient norm clip.
     grad_clip: float = 1.0
     # Layout supervision of the image latent (0: off, the paper's autoencoder). With a

@@ -48,6 +48,7 @@ from wbil.learning.config import (
     COMMAND_INPUT,
     DEMO_INDEX,
     MASK,
+    ONSET_JOINTS,
     ONSET_STOPS,
     STATE,
     SUMMARY_FILE,
@@ -541,6 +542,33 @@ def _MaskedMse(prediction: torch.Tensor, target: torch.Tensor, mask: torch.Tenso
     return (error * mask).sum() / mask.sum().clamp(min=1.0)
 
 
+def _DimWeightedMse(
+    prediction: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, step_weight: torch.Tensor, dims: torch.Tensor
+) -> torch.Tensor:
+    """The weighted mean of the squared errors over (step, dim): each weighs its step's
+    ``mask`` times ``step_weight`` in the dims ``dims`` (a boolean mask over the last axis),
+    times 1 in the others (TrainConfig.onset_joints). With every dim in ``dims`` it is
+    _MaskedMse with the mask ``mask * step_weight``."""
+    weight = mask[..., None] * torch.where(dims, step_weight[..., None], torch.ones_like(step_weight)[..., None])
+    weight = weight.expand_as(prediction)
+    return (((prediction - target) ** 2) * weight).sum() / weight.sum().clamp(min=1.0)
+
+
+def OnsetDims(joints: str, command_dim: int) -> torch.Tensor | None:
+    """The mask over the command's dimensions that the onset weight weighs
+    (TrainConfig.onset_joints): None for "all" (the whole target, state included); for
+    "body", the joints of a whole-body command (JOINT_NAMES order) that are not fingers."""
+    if joints not in ONSET_JOINTS:
+        raise ValueError(f"onset_joints {joints!r} is not one of {', '.join(ONSET_JOINTS)}")
+    if joints == "all":
+        return None
+    if command_dim != len(JOINT_NAMES):
+        raise ValueError(
+            f"onset_joints {joints!r} needs the whole-body command ({len(JOINT_NAMES)} joints), got {command_dim}"
+        )
+    return torch.tensor([name not in HAND_JOINT_NAMES for name in JOINT_NAMES])
+
+
 def PBLSTMLoss(
     model: PBLSTM,
     batch: dict[str, torch.Tensor],
@@ -554,6 +582,7 @@ def PBLSTMLoss(
     state_weight: float = 1.0,
     command_hold_dims: torch.Tensor | None = None,
     command_hold_at_stops: bool = False,
+    onset_dims: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, dict]:
     """Next-step MSE over a window (lerobot-style ``forward(batch) -> (loss, info)``).
 
@@ -572,7 +601,9 @@ def PBLSTMLoss(
     holds are skipped), or from step ``free_run_onset`` on where given (0: all but the
     window's first input command are the network's own). ``state_weight`` scales the
     state part of the loss (TrainConfig.state_loss_weight; 1: the MSE over all of s and
-    u). Returns (loss,
+    u). ``onset_dims`` (OnsetDims): where the batch has target weights
+    (``batch[TARGET_WEIGHT]``), the command dims they weigh, the state and the other
+    dims at weight 1 (None: the whole target). Returns (loss,
     {"hidden": (h, c) after the window's inputs, "state_loss", "command_loss"}).
     """
     state, command = batch[STATE], batch[COMMAND]
@@ -580,7 +611,7 @@ def PBLSTMLoss(
     if free_run:
         pb = model.pb[batch[DEMO_INDEX]]
         predictions = _FreeRunPredictions(model, pb, inputs_s, inputs_u, hidden, input_noise, generator, free_run_onset)
-        return _WindowLoss(model, batch, *predictions, state_weight)
+        return _WindowLoss(model, batch, *predictions, state_weight, onset_dims)
     if state_hold > 0:
         # In a random share of the windows, hold the observed state from a random step on.
         count, length = inputs_s.shape[:2]
@@ -608,7 +639,7 @@ def PBLSTMLoss(
         inputs_u = inputs_u + input_noise * torch.randn(inputs_u.shape, generator=generator)
     pb = model.pb[batch[DEMO_INDEX]]
     predicted_s, predicted_u, hidden = model(inputs_s, inputs_u, pb, hidden)
-    return _WindowLoss(model, batch, predicted_s, predicted_u, hidden, state_weight)
+    return _WindowLoss(model, batch, predicted_s, predicted_u, hidden, state_weight, onset_dims)
 
 
 def CommandHoldDims(joints: str, command_dim: int) -> torch.Tensor | None:
@@ -649,14 +680,20 @@ def _FreeRunPredictions(model, pb, inputs_s, inputs_u, hidden, input_noise, gene
     return torch.cat(outputs_s, dim=1), torch.cat(outputs_u, dim=1), hidden
 
 
-def _WindowLoss(model, batch, predicted_s, predicted_u, hidden, state_weight=1.0):
+def _WindowLoss(model, batch, predicted_s, predicted_u, hidden, state_weight=1.0, onset_dims=None):
     state, command, mask = batch[STATE], batch[COMMAND], batch[MASK]
     target_mask = mask[:, 1:]
-    if TARGET_WEIGHT in batch:  # TrainConfig.onset_weight: a weighted mean over the targets
-        target_mask = target_mask * batch[TARGET_WEIGHT][:, 1:]
+    if TARGET_WEIGHT in batch and onset_dims is not None:
+        # TrainConfig.onset_joints "body": the weights on the body joints' commands only.
+        state_loss = _MaskedMse(predicted_s, state[:, 1:], target_mask)
+        step_weight = batch[TARGET_WEIGHT][:, 1:]
+        command_loss = _DimWeightedMse(predicted_u, command[:, 1:], target_mask, step_weight, onset_dims)
+    else:
+        if TARGET_WEIGHT in batch:  # TrainConfig.onset_weight: a weighted mean over the targets
+            target_mask = target_mask * batch[TARGET_WEIGHT][:, 1:]
+        state_loss = _MaskedMse(predicted_s, state[:, 1:], target_mask)
+        command_loss = _MaskedMse(predicted_u, command[:, 1:], target_mask)
     dims = model.output_dim
-    state_loss = _MaskedMse(predicted_s, state[:, 1:], target_mask)
-    command_loss = _MaskedMse(predicted_u, command[:, 1:], target_mask)
     # MSE over all of (s, u): weight each part by its share of the output dims (the state's
     # share scaled by state_weight).
     loss = (state_weight * state_loss * predicted_s.shape[-1] + command_loss * predicted_u.shape[-1]) / dims
@@ -685,6 +722,7 @@ def TrainPBLSTM(
     model_config = PBLSTMConfig(**{**asdict(config.pblstm), "num_demos": count, "state_dim": state_dim})
     model_config.command_dim = sequences.command.shape[2]
     hold_dims = CommandHoldDims(config.command_hold_joints, model_config.command_dim)
+    onset_dims = OnsetDims(config.onset_joints, model_config.command_dim)
     model = PBLSTM(model_config)
     weights = [p for name, p in model.named_parameters() if name != "pb"]
     optimizer = torch.optim.Adam([{"params": weights, "lr": config.lr}, {"params": [model.pb], "lr": config.pb_lr}])
@@ -724,6 +762,7 @@ def TrainPBLSTM(
                     config.state_loss_weight,
                     command_hold_dims=hold_dims,
                     command_hold_at_stops=config.command_hold_joints in COMMAND_HOLD_AT_STOPS,
+                    onset_dims=onset_dims,
                 )
                 optimizer.zero_grad()
                 loss.backward()
@@ -848,6 +887,7 @@ def Train(
     config = config or TrainConfig()
     CommandHoldDims(config.command_hold_joints, len(JOINT_NAMES))  # a bad name fails before the work
     OnsetWeights([], config.onset_weight, config.onset_steps, stops=config.onset_stops)  # and a bad onset setting
+    OnsetDims(config.onset_joints, len(JOINT_NAMES))
     supervised_dims = LayoutTargetDims(config.layout_latent_target)
     if supervised_dims > config.autoencoder.latent_dim:
         raise ValueError(

@@ -177,6 +177,7 @@ def test_probe_and_train_options_give_clear_errors(tmp_path):
         ("--layout-latent-target", "hand", "--layout-latent-target 'hand' is not one of place, place_and_grasp"),
         ("--onset-weight", "-2", "--onset-weight -2.0 must be a finite number >= 0"),
         ("--onset-stops", "some", "--onset-stops 'some' is not one of all, grasp, body"),
+        ("--onset-joints", "arms", "--onset-joints 'arms' is not one of all, body"),
     ):
         result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), option, value)
         assert result.returncode == 2, result
@@ -251,9 +252,9 @@ def test_train_takes_the_tasks_training_settings_from_the_demonstrations_scenari
     assert TaskTrainingSettings([Data("hands", [str(hands)])]) == (settings, [str(hands)])
     # And the onset weight.
     onset = tmp_path / "onset.scenario.yaml"
-    onset.write_text("name: onset\ntraining: {onset_weight: 5.0, onset_stops: body}\n")
+    onset.write_text("name: onset\ntraining: {onset_weight: 5.0, onset_stops: body, onset_joints: body}\n")
     assert TaskTrainingSettings([Data("onset", [str(onset)])]) == (
-        {"onset_weight": 5.0, "onset_stops": "body"},
+        {"onset_weight": 5.0, "onset_stops": "body", "onset_joints": "body"},
         [str(onset)],
     )
 

@@ -93,6 +93,9 @@ def test_controller_opg_settings_are_checked():
             LoadScenarioFromString(f"training: {{onset_weight: {bad}}}")
     with pytest.raises(ScenarioError, match=r"training\.onset_stops.*'some' is not one of"):
         LoadScenarioFromString("training: {onset_stops: some}")
+    assert LoadScenarioFromString("training: {onset_joints: body}").training.onset_joints == "body"
+    with pytest.raises(ScenarioError, match=r"training\.onset_joints.*'arms' is not one of"):
+        LoadScenarioFromString("training: {onset_joints: arms}")
     with pytest.raises(ScenarioError, match=r"controller\.opg_joint_limits\.KNEE': unknown joint"):
         LoadScenarioFromString("controller: {opg_joint_limits: {KNEE: [0.25, 1.0]}}")
     with pytest.raises(ScenarioError, match=r"controller\.opg_joint_limits\.RLEG_JOINT3"):

@@ -626,6 +626,45 @@ def test_target_weights_make_the_loss_a_weighted_mean_over_the_target_steps():
     assert torch.equal(ones["command_loss"], plain["command_loss"])
 
 
+def test_onset_joints_body_weighs_the_body_joints_commands_only():
+    from wbil.learning.config import TARGET_WEIGHT
+    from wbil.learning.train import OnsetDims, PBLSTMLoss
+    from wbil.models.jaxon import HAND_JOINT_NAMES, JOINT_NAMES
+
+    batch, model = _Window(count=2, length=5), _SmallModel(count=2)
+    weight = torch.ones(2, 5)
+    weight[0, 3], weight[1, 1] = 7.0, 4.0
+    weighted = {**batch, TARGET_WEIGHT: weight}
+    dims = torch.tensor([True, False, True])
+    _, plain = PBLSTMLoss(model, batch)
+    _, everything = PBLSTMLoss(model, weighted)
+    _, some = PBLSTMLoss(model, weighted, onset_dims=dims)
+    with torch.no_grad():
+        _, predicted_u, _ = model(batch["state"][:, :-1], batch["command"][:, :-1], model.pb)
+    errors = (predicted_u - batch["command"][:, 1:]) ** 2  # (2, 4, 3) per target step and dim
+    w = torch.where(dims, weight[:, 1:, None], torch.ones(2, 4, 1))
+    assert torch.allclose(some["command_loss"], (errors * w).sum() / w.sum())
+    assert not torch.allclose(some["command_loss"], everything["command_loss"])
+    # The state's loss is the plain one; with every dim weighed it is the "all" loss.
+    assert torch.equal(some["state_loss"], plain["state_loss"])
+    _, every_dim = PBLSTMLoss(model, weighted, onset_dims=torch.ones(3, dtype=torch.bool))
+    assert torch.allclose(every_dim["command_loss"], everything["command_loss"])
+    # Without target weights the mask changes nothing.
+    _, unweighted = PBLSTMLoss(model, batch, onset_dims=dims)
+    assert torch.equal(unweighted["command_loss"], plain["command_loss"])
+    # The masks: none for "all"; "body" every joint but the fingers of a whole-body command.
+    assert OnsetDims("all", 3) is None
+    body = OnsetDims("body", len(JOINT_NAMES))
+    assert [name for name, b in zip(JOINT_NAMES, body.tolist(), strict=True) if not b] == [
+        name for name in JOINT_NAMES if name in HAND_JOINT_NAMES
+    ]
+    assert int(body.sum()) == len(JOINT_NAMES) - len(HAND_JOINT_NAMES) > 0
+    with pytest.raises(ValueError, match="onset_joints 'body' needs the whole-body command"):
+        OnsetDims("body", 3)
+    with pytest.raises(ValueError, match="onset_joints 'arms' is not one of all, body"):
+        OnsetDims("arms", len(JOINT_NAMES))
+
+
 def test_training_with_the_onset_weight_feeds_the_weights_to_every_window(tmp_path, tiny_run):
     from wbil.learning import train as train_module
     from wbil.learning.config import TARGET_WEIGHT
@@ -651,6 +690,8 @@ def test_training_with_the_onset_weight_feeds_the_weights_to_every_window(tmp_pa
         train_module.PBLSTMLoss = original
     with pytest.raises(ValueError, match="onset_stops"):
         Train(tiny_run[0], tmp_path / "bad", dataclasses.replace(config, onset_stops="most"), progress=False)
+    with pytest.raises(ValueError, match="onset_joints"):
+        Train(tiny_run[0], tmp_path / "bad", dataclasses.replace(config, onset_joints="arms"), progress=False)
 
 
 def test_pad_idle_end_repeats_the_last_frame():
