@@ -200,8 +200,9 @@ class TrainConfig:
     # settled at the tab).
     # ``onset_joints``: "all" weighs the whole target of an onset step (s and u); "body"
     # only the body joints' commands, the fingers' and the state's at weight 1 (the close's
-    # timing is then learned as without the weight, while the body's hold at the close and
-    # its onsets, the pull's among them, weigh 1 + w).
+    # finger targets weigh as without the weight, while the body's hold at the close and
+    # its onsets, the pull's among them, weigh 1 + w; docs/learning.md "The onset weight on
+    # the body's commands only").
     onset_weight: float = 0.0
     onset_steps: int = 2
     onset_stops: str = "all"
