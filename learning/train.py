@@ -562,11 +562,17 @@ def OnsetDims(joints: str, command_dim: int) -> torch.Tensor | None:
         raise ValueError(f"onset_joints {joints!r} is not one of {', '.join(ONSET_JOINTS)}")
     if joints == "all":
         return None
+    return ~_FingerJoints("onset_joints", joints, command_dim)
+
+
+def _FingerJoints(setting: str, choice: str, command_dim: int) -> torch.Tensor:
+    """True at the finger joints of a whole-body command (JOINT_NAMES order); the
+    TrainConfig ``setting``'s ``choice`` that needs it names the error otherwise."""
     if command_dim != len(JOINT_NAMES):
         raise ValueError(
-            f"onset_joints {joints!r} needs the whole-body command ({len(JOINT_NAMES)} joints), got {command_dim}"
+            f"{setting} {choice!r} needs the whole-body command ({len(JOINT_NAMES)} joints), got {command_dim}"
         )
-    return torch.tensor([name not in HAND_JOINT_NAMES for name in JOINT_NAMES])
+    return torch.tensor([name in HAND_JOINT_NAMES for name in JOINT_NAMES])
 
 
 def PBLSTMLoss(
@@ -651,12 +657,7 @@ def CommandHoldDims(joints: str, command_dim: int) -> torch.Tensor | None:
         raise ValueError(f"command_hold_joints {joints!r} is not one of {', '.join(COMMAND_HOLD_JOINTS)}")
     if joints == "all":
         return None
-    if command_dim != len(JOINT_NAMES):
-        raise ValueError(
-            f"command_hold_joints {joints!r} needs the whole-body command ({len(JOINT_NAMES)} joints), "
-            f"got {command_dim}"
-        )
-    return torch.tensor([name in HAND_JOINT_NAMES for name in JOINT_NAMES])
+    return _FingerJoints("command_hold_joints", joints, command_dim)
 
 
 def _FreeRunPredictions(model, pb, inputs_s, inputs_u, hidden, input_noise, generator, onset=None):
