@@ -329,6 +329,12 @@ def train(
         "joints' commands, not the fingers' nor the state); default: the scenario's training.onset_joints, "
         "else the config's",
     ),
+    residual_command: bool | None = typer.Option(
+        None,
+        "--residual-command/--absolute-command",
+        help="the PB-LSTM's command output as a step from its input command (u_t+1 = u_t + f) or as the "
+        "command itself (the paper's form); default: the config's (absolute)",
+    ),
     encoder: str | None = typer.Option(
         None, help="autoencoder encoder: conv (linear code) or keypoints (spatial soft-argmax); default: the config's"
     ),
@@ -367,6 +373,8 @@ def train(
         config.time_budget_s = budget
     if epochs is not None:
         config.epochs = epochs
+    if residual_command is not None:
+        config.pblstm.residual_command = residual_command
     if encoder is not None:
         from wbil.learning.models import ENCODERS
 
@@ -681,6 +689,11 @@ def probe(
             typer.echo(
                 f"  {axis}: slope {r['slope']} (1 follows the layout, 0 ignores it), aim error RMS {r['rms_cm']} cm; "
                 f"map LOO RMS {r['map_loo_rms_cm']} cm, layout spread {r['truth_std_cm']} cm"
+            )
+        for side, r in (result.get("hands") or {}).items():
+            typer.echo(
+                f"  {side} hand, network - demonstration (x, y, z): median {r['median_cm']} cm, "
+                f"mean {r['mean_cm']} cm, rms {r['rms_cm']} cm"
             )
         return
     if stalls:

@@ -20,6 +20,12 @@ network aims at. Per axis the probe reports:
 - ``map_loo_rms_cm``: the map's own leave-one-out error on the demonstrations (how well
   the command says where the object is at all), and ``truth_std_cm``.
 
+And, for a whole-body command, where the network's commanded hands are against the
+demonstrator's at the reference step (``hands``: per hand the median, mean and rms
+offset in x, y, z, by the robot's kinematics, ``HandOffsets``): the cloth's policies held the
+grasping hand about 1 cm above the demonstrator's at the close (docs/learning.md,
+"The command as a step").
+
     wbil probe --policy RUN --data DIR --aim [--json]
 """
 
@@ -72,6 +78,50 @@ def AimAtLayout(
     }
 
 
+def HandOffsets(demo_commands: np.ndarray, network_commands: np.ndarray) -> dict:
+    """Where the network's commanded hands are against the demonstrator's, by the robot's
+    kinematics: each hand's end-effector frame (RightHand, LeftHand) at the commanded
+    joint angles (N, 45 whole-body commands, JOINT_NAMES order), in the frame midway
+    between the commanded feet (the right foot's axes: x forward, y left, z up), network
+    minus demonstration. Returns per side {"mean_cm", "median_cm", "rms_cm"}, each
+    [x, y, z]: the median is the bias common to most layouts (the hand too high, say),
+    robust to the few where the network is at another phase of the task by then (its
+    hand already lifting), which the mean and the rms (the whole error) take in. The
+    commanded, not the executed, pose: the balance controller's leg IK and the tracking
+    are left out (they move both alike)."""
+    from wbil.models.jaxon import END_EFFECTOR_FRAMES, JOINT_NAMES, MakeControllerPlant
+
+    demo_commands, network_commands = np.asarray(demo_commands, float), np.asarray(network_commands, float)
+    if demo_commands.shape != network_commands.shape or demo_commands.shape[1:] != (len(JOINT_NAMES),):
+        raise ValueError(
+            f"hand offsets need whole-body commands ({len(JOINT_NAMES)} joints) for the demonstrations and the "
+            f"network alike, got {demo_commands.shape} and {network_commands.shape}"
+        )
+    plant, model = MakeControllerPlant()
+    context = plant.CreateDefaultContext()
+    joints = [plant.GetJointByName(name, model) for name in JOINT_NAMES]
+    frames = {side: plant.GetFrameByName(END_EFFECTOR_FRAMES[f"{side}_hand"], model) for side in ("right", "left")}
+    feet = [plant.GetFrameByName(END_EFFECTOR_FRAMES[f"{side}_foot"], model) for side in ("right", "left")]
+
+    def Hands(q) -> np.ndarray:
+        for joint, angle in zip(joints, q, strict=True):
+            joint.set_angle(context, float(angle))
+        X_right, X_left = (foot.CalcPoseInWorld(context) for foot in feet)
+        middle = 0.5 * (X_right.translation() + X_left.translation())
+        R = X_right.rotation().inverse()
+        return np.array([R @ (frames[side].CalcPoseInWorld(context).translation() - middle) for side in frames])
+
+    offsets = np.array([Hands(n) - Hands(d) for d, n in zip(demo_commands, network_commands, strict=True)])
+    return {
+        side: {
+            "mean_cm": np.round(100.0 * offsets[:, k].mean(axis=0), 2).tolist(),
+            "median_cm": np.round(100.0 * np.median(offsets[:, k], axis=0), 2).tolist(),
+            "rms_cm": np.round(100.0 * np.sqrt((offsets[:, k] ** 2).mean(axis=0)), 2).tolist(),
+        }
+        for k, side in enumerate(frames)
+    }
+
+
 def ReferenceStep(episode, fraction: float = AIM_FRACTION) -> int:
     """The step of ``episode`` (trimmed as trained) where the reach is judged (module doc)."""
     events = (episode.metrics or {}).get("grasp_events") or []
@@ -88,6 +138,7 @@ def ProbeAim(run_dir: str | os.PathLike, data_dir: str | os.PathLike, fraction: 
     from wbil.learning.policy import LoadPolicy
     from wbil.learning.stall_probe import _Replay
     from wbil.learning.train import LoadTrainingEpisodes
+    from wbil.models.jaxon import JOINT_NAMES
 
     policy = LoadPolicy(run_dir)
     episodes, _ = LoadTrainingEpisodes(data_dir, TrainConfig())  # trimmed as trained
@@ -104,6 +155,9 @@ def ProbeAim(run_dir: str | os.PathLike, data_dir: str | os.PathLike, fraction: 
         "num_episodes": len(episodes),
         "networks": policy.ensemble_size,
         "reference": "first grasp event" if grasp == len(episodes) else f"{fraction} of each demonstration",
+        # The commanded hands' place, network minus demonstration (HandOffsets); None for a
+        # command that is not the whole body's.
+        "hands": HandOffsets(np.array(demo), np.array(network)) if np.shape(demo)[1] == len(JOINT_NAMES) else None,
     }
     for c, axis in enumerate("xy"):
         result[axis] = {

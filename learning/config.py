@@ -76,6 +76,12 @@ class PBLSTMConfig:
     input_widths: list[int] = field(default_factory=lambda: [128, 128, 128, 128])
     lstm_hidden: int = 128
     output_widths: list[int] = field(default_factory=lambda: [128, 128, 128])
+    # True: the command output is a step from the input, u_{t+1} = u_t + f(s_t, u_t, p)
+    # (normalized units; the same ten layers, f is their output), so that a still command
+    # costs the network nothing and its precision is not that of an absolute output
+    # (docs/learning.md, "The command as a step"). False: u_{t+1} = f(s_t, u_t, p) (the
+    # paper's form, the default).
+    residual_command: bool = False
 
 
 @dataclass

@@ -141,6 +141,8 @@ class PBLSTM(nn.Module):
 
     The input is concat(s_t, u_t, p). ``pb`` is a (num_demos, pb_dim) parameter
     initialized to zero and learned with the weights; row k belongs to demonstration k.
+    With ``config.residual_command`` the command output is added to the input command
+    (u_{t+1} = u_t + f(s_t, u_t, p)); the layers are the same.
 
     Args:
         config: PBLSTMConfig.
@@ -192,7 +194,10 @@ class PBLSTM(nn.Module):
         features = self.input_layers(torch.cat([state, command, pb], dim=-1))
         features, hidden = self.lstm(features, hidden)
         output = self.output_layers(features)
-        return output[..., : self.config.state_dim], output[..., self.config.state_dim :], hidden
+        predicted_u = output[..., self.config.state_dim :]
+        if self.config.residual_command:
+            predicted_u = command + predicted_u
+        return output[..., : self.config.state_dim], predicted_u, hidden
 
     def Step(
         self,
@@ -239,6 +244,7 @@ class StackedPBLSTMs:
                 raise ValueError(f"the networks' architectures differ: {model.config} against {first}")
         self.size = len(models)
         self.state_dim = first.state_dim
+        self.residual_command = first.residual_command
         self.hidden_size = first.lstm_hidden
         with torch.no_grad():
             self._input = [self._Linear(models, i) for i in range(0, 2 * len(first.input_widths), 2)]
@@ -313,7 +319,10 @@ class StackedPBLSTMs:
             x = torch.baddbmm(bias, x, weight)
             if index + 1 < len(self._output):
                 x = torch.tanh(x)
-        return x[..., : self.state_dim], x[..., self.state_dim :], (torch.stack(h_out), torch.stack(c_out))
+        predicted_u = x[..., self.state_dim :]
+        if self.residual_command:
+            predicted_u = commands.unsqueeze(0) + predicted_u
+        return x[..., : self.state_dim], predicted_u, (torch.stack(h_out), torch.stack(c_out))
 
     def Step(
         self,

@@ -59,7 +59,7 @@ from wbil.learning.config import (
 from wbil.learning.episodes import SENSOR_NAMES, Episode, EpisodeError, ListEpisodes, LoadEpisode
 from wbil.learning.models import PBLSTM, AutoEncoder, ImagesToTensor, LayerStructure, Normalizer, WrenchFeatures
 from wbil.learning.stall_probe import FindStops
-from wbil.models.jaxon import HAND_JOINT_NAMES, JOINT_NAMES
+from wbil.models.jaxon import BODY_JOINT_NAMES, HAND_JOINT_NAMES, JOINT_NAMES
 
 
 @dataclass
@@ -869,6 +869,40 @@ def TeacherForcedMse(model: PBLSTM, sequences: Sequences) -> float:
     return float(loss)
 
 
+@torch.no_grad()
+def CommandStepRms(model: PBLSTM, sequences: Sequences, command_std: np.ndarray, dims: int | None = None) -> dict:
+    """How precisely the network predicts the next command, teacher-forced, against holding
+    the input command (u_{t+1} = u_t): the rms over the steps the loss counts (the padded
+    rest after the task, TrainConfig.idle_end_steps, included) and the first ``dims``
+    command dimensions (None: all; a whole-body command's body joints, not its fingers),
+    in the command's own units (rad), both over all steps and over the demonstrator's
+    still steps (its command moves no joint more than 0.005 rad), where holding is exact.
+    A network that does no better than the hold over all steps, and errs at the still
+    steps, is too coarse for a fine aim (docs/learning.md, "The command as a step")."""
+    batch = sequences.Batch(torch.arange(sequences.state.shape[0]), 0, sequences.state.shape[1])
+    inputs_u = batch.get(COMMAND_INPUT, batch[COMMAND])[:, :-1]
+    _, predicted_u, _ = model(batch[STATE][:, :-1], inputs_u, model.pb[batch[DEMO_INDEX]])
+    scale = torch.as_tensor(np.asarray(command_std, dtype=np.float32))
+    dims = dims or scale.shape[0]
+    target = batch[COMMAND][:, 1:, :dims] * scale[:dims]
+    network = predicted_u[..., :dims] * scale[:dims] - target
+    hold = inputs_u[..., :dims] * scale[:dims] - target
+    real = batch[MASK][:, 1:] > 0
+    still = real & (hold.abs().amax(dim=-1) <= 0.005)
+
+    def Rms(error, where):
+        return float(torch.sqrt((error[where] ** 2).mean())) if bool(where.any()) else None
+
+    return {
+        "network_rad": Rms(network, real),
+        "hold_rad": Rms(hold, real),
+        "network_still_rad": Rms(network, still),
+        "still_steps": int(still.sum()),
+        "steps": int(real.sum()),
+        "dims": int(dims),
+    }
+
+
 def Train(
     data_dir,
     out_dir: str | os.PathLike,
@@ -1031,6 +1065,8 @@ def _Train(
     timings["total_s"] = time.monotonic() - start
 
     member_mse = [TeacherForcedMse(m, sequences) for m, _ in members]
+    body_dims = len(BODY_JOINT_NAMES) if sequences.command.shape[-1] == len(JOINT_NAMES) else None
+    command_step = CommandStepRms(pblstm, sequences, command_normalizer.std, body_dims)
     pb = pblstm.pb.detach().numpy()
     # The run starts as the demonstrations start (corrective episodes start where a policy was).
     starts = [e for e in episodes if not e.corrective] or episodes
@@ -1064,6 +1100,9 @@ def _Train(
             "state_loss": lstm_history["state_loss"],
             "command_loss": lstm_history["command_loss"],
             "teacher_forced_mse": member_mse[0],
+            # The next command's rms error teacher-forced against holding the input command
+            # (rad; the body joints of a whole-body command), member 0 (CommandStepRms).
+            "command_step_rms": command_step,
             "layers": LayerStructure(pblstm),
             # An ensemble's members (the figures and the fields above are member 0's).
             "ensemble": len(members),

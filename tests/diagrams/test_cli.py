@@ -259,6 +259,21 @@ def test_train_takes_the_tasks_training_settings_from_the_demonstrations_scenari
     )
 
 
+def test_train_residual_command_option_reaches_the_network(tmp_path):
+    from wbil.learning.episodes import WriteEpisode
+    from wbil.learning.synthetic import MakeSyntheticEpisode
+
+    for seed in range(2):
+        WriteEpisode(tmp_path / "demos", MakeSyntheticEpisode(length=6, seed=seed))
+    args = ("--data", str(tmp_path / "demos"), "--epochs", "1", "--budget", "60", "--ensemble", "1", "--json")
+    result = _Run("train", *args, "--out", str(tmp_path / "r"), "--residual-command")
+    assert result.returncode == 0, result.stderr
+    assert json.loads(result.stdout)["config"]["pblstm"]["residual_command"] is True
+    result = _Run("train", *args, "--out", str(tmp_path / "a"))
+    assert result.returncode == 0, result.stderr
+    assert json.loads(result.stdout)["config"]["pblstm"]["residual_command"] is False
+
+
 def _ProbeData(tmp_path, length):
     """4 synthetic box demonstrations of ``length`` steps and an untrained run for them."""
     from wbil.learning.checkpoint import MakeUntrainedRun
@@ -307,3 +322,5 @@ def test_probe_aim_prints_the_slope_per_axis(tmp_path):
     result = _Run(*args)
     assert result.returncode == 0, result.stderr
     assert "x: slope" in result.stdout and "y: slope" in result.stdout
+    assert "right hand, network - demonstration (x, y, z): median" in result.stdout
+    assert set(report["hands"]["left"]) == {"mean_cm", "median_cm", "rms_cm"}

@@ -3,7 +3,7 @@ and the whole probe on a small run."""
 
 import numpy as np
 import pytest
-from wbil.learning.aim_probe import AimAtLayout, ProbeAim, ReferenceStep
+from wbil.learning.aim_probe import AimAtLayout, HandOffsets, ProbeAim, ReferenceStep
 from wbil.learning.checkpoint import MakeUntrainedRun
 from wbil.learning.episodes import WriteEpisode
 from wbil.learning.synthetic import MakeSyntheticEpisode
@@ -66,3 +66,45 @@ def test_probe_aim_on_a_small_run(tmp_path):
     for axis in "xy":
         assert set(result[axis]) == {"slope", "rms_cm", "map_loo_rms_cm", "truth_std_cm"}
         assert all(np.isfinite(v) for v in result[axis].values())
+    assert set(result["hands"]) == {"right", "left"}
+    assert all(np.all(np.isfinite(v["rms_cm"])) for v in result["hands"].values())
+
+
+def test_hand_offsets_follow_the_robots_kinematics():
+    from wbil.models.jaxon import END_EFFECTOR_FRAMES, JOINT_NAMES, MakeControllerPlant, ResetPosture
+
+    reset = ResetPosture()
+    demo = np.array([[reset.get(name, 0.0) for name in JOINT_NAMES]] * 3)
+    # The same command: no offset. A finger only: none either (the hand frame is the palm's).
+    zero = HandOffsets(demo, demo)
+    assert zero["right"]["rms_cm"] == [0.0, 0.0, 0.0] and zero["left"]["mean_cm"] == [0.0, 0.0, 0.0]
+    fingers = demo.copy()
+    fingers[:, JOINT_NAMES.index("R_INDEX_JOINT0")] += 1.0
+    assert HandOffsets(demo, fingers)["right"]["rms_cm"] == [0.0, 0.0, 0.0]
+    # The right elbow bent 0.1 rad more in every row: the right hand moves as forward
+    # kinematics says (the feet stay, so the world displacement), the same in every row
+    # (mean = rms), and the left hand does not move.
+    network = demo.copy()
+    elbow = JOINT_NAMES.index("RARM_JOINT4")
+    network[:, elbow] += 0.1
+    offsets = HandOffsets(demo, network)
+    plant, model = MakeControllerPlant()
+    context = plant.CreateDefaultContext()
+    frame = plant.GetFrameByName(END_EFFECTOR_FRAMES["right_hand"], model)
+    moved = []
+    for q in (demo[0], network[0]):
+        for name, angle in zip(JOINT_NAMES, q, strict=True):
+            plant.GetJointByName(name, model).set_angle(context, float(angle))
+        moved.append(frame.CalcPoseInWorld(context).translation())
+    displacement_cm = 100.0 * np.linalg.norm(moved[1] - moved[0])
+    assert displacement_cm > 1.0
+    assert np.linalg.norm(offsets["right"]["mean_cm"]) == pytest.approx(displacement_cm, abs=0.02)
+    np.testing.assert_allclose(np.abs(offsets["right"]["mean_cm"]), offsets["right"]["rms_cm"], atol=0.01)
+    assert offsets["right"]["median_cm"] == offsets["right"]["mean_cm"]
+    # One row far off moves the mean, not the median.
+    network[0, elbow] += 1.0
+    skewed = HandOffsets(demo, network)["right"]
+    assert skewed["median_cm"] == offsets["right"]["median_cm"] and skewed["mean_cm"] != skewed["median_cm"]
+    assert offsets["left"]["rms_cm"] == [0.0, 0.0, 0.0]
+    with pytest.raises(ValueError, match="whole-body commands"):
+        HandOffsets(demo[:, :10], network[:, :10])

@@ -262,3 +262,40 @@ def test_the_stacked_sequence_and_its_pb_gradient_equal_each_network_alone():
         torch.testing.assert_close(c[:, k : k + 1], c_k, rtol=1e-5, atol=1e-5)
         torch.testing.assert_close(gradient[k], gradient_k, rtol=1e-4, atol=1e-6)
         assert float(gradient_k.abs().max()) > 1e-4
+
+
+def test_the_residual_command_is_the_absolute_output_plus_the_input_command(tmp_path):
+    config = PBLSTMConfig(input_widths=[24] * 4, lstm_hidden=16, output_widths=[20] * 3, num_demos=2)
+    absolute = _RandomizedPBLSTM(config, 0)
+    residual = PBLSTM(PBLSTMConfig(**{**config.__dict__, "residual_command": True})).eval()
+    residual.load_state_dict(absolute.state_dict())
+    assert LayerStructure(residual) == LayerStructure(absolute)  # the same ten layers
+    s, u = torch.randn(2, 5, config.state_dim), torch.randn(2, 5, config.command_dim)
+    with torch.no_grad():
+        s_abs, u_abs, (h_abs, _) = absolute(s, u, absolute.pb[[0, 1]])
+        s_res, u_res, (h_res, _) = residual(s, u, residual.pb[[0, 1]])
+    torch.testing.assert_close(s_res, s_abs)
+    torch.testing.assert_close(h_res, h_abs)
+    torch.testing.assert_close(u_res, u + u_abs)
+    # The ensemble's batched step adds the input command too.
+    stack = StackedPBLSTMs([residual, PBLSTM(residual.config).eval()])
+    with torch.no_grad():
+        _, commands, _ = stack.Step(s[0, 0], u[0, 0], residual.pb[[0, 0]])
+        _, alone, _ = residual.Step(s[0, 0], u[0, 0], residual.pb[0])
+    torch.testing.assert_close(commands[0], alone, rtol=1e-5, atol=1e-5)
+    # A checkpoint keeps the choice.
+    rng = np.random.default_rng(0)
+    normalizer = Normalizer(np.zeros(config.state_dim, np.float32), np.ones(config.state_dim, np.float32))
+    std = rng.uniform(0.5, 2, config.command_dim).astype(np.float32)
+    command = Normalizer(np.zeros(config.command_dim, np.float32), std)
+    SaveRun(tmp_path, Run(AutoEncoder(), residual, normalizer, command, 100.0, 10.0, demos=["a", "b"], styles=[{}, {}]))
+    loaded = LoadRun(tmp_path).pblstm
+    assert loaded.config.residual_command
+    with torch.no_grad():
+        torch.testing.assert_close(loaded(s, u, loaded.pb[[0, 1]])[1], u_res)
+
+
+def test_a_residual_network_and_an_absolute_one_are_not_stacked():
+    config = PBLSTMConfig(input_widths=[8] * 4, lstm_hidden=8, output_widths=[8] * 3)
+    with pytest.raises(ValueError, match="architectures differ"):
+        StackedPBLSTMs([PBLSTM(config), PBLSTM(PBLSTMConfig(**{**config.__dict__, "residual_command": True}))])

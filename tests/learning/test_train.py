@@ -14,8 +14,8 @@ from wbil.learning.config import (
     PBLSTMConfig,
     TrainConfig,
 )
-from wbil.learning.episodes import WriteEpisode
-from wbil.learning.models import Normalizer
+from wbil.learning.episodes import ListEpisodes, LoadEpisode, WriteEpisode
+from wbil.learning.models import PBLSTM, Normalizer
 from wbil.learning.synthetic import MakeSyntheticEpisode
 from wbil.learning.train import MakeSequences, TeacherForcedMse, Train, TrainEnsemble, TrainPBLSTM
 
@@ -122,6 +122,10 @@ def test_train_writes_the_run_folder(tiny_run):
     assert summary["pblstm"]["epochs"] == 20
     assert summary["pblstm"]["loss"][-1] < summary["pblstm"]["loss"][0]
     assert summary["pblstm"]["layers"] == ["Linear+Tanh"] * 4 + ["LSTM"] * 2 + ["Linear+Tanh"] * 3 + ["Linear"]
+    step = summary["pblstm"]["command_step_rms"]
+    # Every target step of the 4 episodes of 30 frames and their 30 padded idle frames.
+    assert step["dims"] == 33 and step["steps"] == 4 * (30 + 30 - 1)
+    assert step["network_rad"] > 0 and step["hold_rad"] > 0 and step["still_steps"] >= 4 * 29
     assert set(summary["timings"]) >= {"load_s", "autoencoder_s", "encode_s", "pblstm_s", "total_s"}
 
 
@@ -692,6 +696,61 @@ def test_training_with_the_onset_weight_feeds_the_weights_to_every_window(tmp_pa
         Train(tiny_run[0], tmp_path / "bad", dataclasses.replace(config, onset_stops="most"), progress=False)
     with pytest.raises(ValueError, match="onset_joints"):
         Train(tiny_run[0], tmp_path / "bad", dataclasses.replace(config, onset_joints="arms"), progress=False)
+
+
+def test_training_a_residual_command_network_saves_and_loads_it(tmp_path, tiny_run):
+    from wbil.learning.checkpoint import LoadRun
+    from wbil.learning.policy import LoadPolicy
+
+    pblstm = dataclasses.replace(SMALL, residual_command=True)
+    config = _SmallConfig(autoencoder_epochs=1, epochs=2, batch=4, seq_length=10, figures=False, pblstm=pblstm)
+    summary = Train(tiny_run[0], tmp_path, config, progress=False)
+    assert summary["config"]["pblstm"]["residual_command"] is True
+    run = LoadRun(tmp_path)
+    assert run.pblstm.config.residual_command
+    # The policy's step is the loaded network's: the input command plus the network's output.
+    policy = LoadPolicy(tmp_path)
+    episode = LoadEpisode(ListEpisodes(tiny_run[0])[0])
+    command = episode.q_command[0].astype(np.float64)
+    policy.Reset(command=command)
+    q_next = policy.Step(episode.image[0], episode.wrench[0], episode.q_measured[0])
+    state = policy._StateVector(episode.image[0], episode.wrench[0])
+    normalized = run.command_normalizer.Normalize(torch.as_tensor(command, dtype=torch.float32))
+    absolute = PBLSTM(dataclasses.replace(run.pblstm.config, residual_command=False))
+    absolute.load_state_dict(run.pblstm.state_dict())
+    with torch.no_grad():
+        _, output, _ = absolute.Step(state, normalized, torch.as_tensor(policy.pb), None)
+    expected = run.command_normalizer.Denormalize(normalized + output).double().numpy()
+    np.testing.assert_allclose(q_next, expected, rtol=1e-4, atol=1e-5)
+
+
+def test_command_step_rms_compares_the_network_with_holding_the_command():
+    from wbil.learning.train import CommandStepRms
+
+    # Two sequences of 3 command dims: still for 4 steps, then a ramp of 0.1 rad a step.
+    steps = np.arange(10)[:, None]
+    commands = [np.where(steps < 4, 0.0, 0.1 * (steps - 3)) * np.ones((1, 3)) + k for k in range(2)]
+    commands = [c.astype(np.float32) for c in commands]
+    states = [np.zeros((10, 2), np.float32) for _ in range(2)]
+    state_normalizer = Normalizer.Fit(np.concatenate(states), 1e-2)
+    command_normalizer = Normalizer.Fit(np.concatenate(commands), 1e-2)
+    sequences = MakeSequences(states, commands, state_normalizer, command_normalizer)
+    config = dataclasses.replace(SMALL, state_dim=2, command_dim=3, num_demos=2, residual_command=True)
+    model = PBLSTM(config)
+    with torch.no_grad():
+        model.output_layers[-1].weight.zero_()
+        model.output_layers[-1].bias.zero_()
+    # A residual network with a zero output is the hold: the same rms, exact at the stops.
+    rms = CommandStepRms(model, sequences, command_normalizer.std)
+    assert rms["steps"] == 18 and rms["still_steps"] == 6 and rms["dims"] == 3
+    assert rms["network_rad"] == pytest.approx(rms["hold_rad"], rel=1e-5)
+    assert rms["hold_rad"] == pytest.approx(0.1 * np.sqrt(12 / 18), rel=1e-4)  # 12 ramp steps of 0.1 rad
+    assert rms["network_still_rad"] == pytest.approx(0.0, abs=1e-6)
+    # An absolute network with a zero output predicts the mean command: worse than the hold.
+    absolute = PBLSTM(dataclasses.replace(config, residual_command=False))
+    absolute.load_state_dict(model.state_dict())
+    rms = CommandStepRms(absolute, sequences, command_normalizer.std, dims=2)
+    assert rms["dims"] == 2 and rms["network_rad"] > 2 * rms["hold_rad"] and rms["network_still_rad"] > 0.1
 
 
 def test_pad_idle_end_repeats_the_last_frame():
