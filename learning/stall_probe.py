@@ -37,8 +37,16 @@ class Stop:
     end: int
 
 
+# A command step that moves no joint more than this (rad) is a still step.
+STILL_RAD = 0.005
+
+
 def FindStops(
-    q_command: np.ndarray, period_s: float, min_stop_s: float = 0.3, still_rad: float = 0.005, moved_rad: float = 0.01
+    q_command: np.ndarray,
+    period_s: float,
+    min_stop_s: float = 0.3,
+    still_rad: float = STILL_RAD,
+    moved_rad: float = 0.01,
 ) -> list[Stop]:
     """The stops of a command sequence (T, joints): runs of at least ``min_stop_s`` in which
     no joint moves more than ``still_rad`` per step, each followed by a step that moves

@@ -58,7 +58,7 @@ from wbil.learning.config import (
 )
 from wbil.learning.episodes import SENSOR_NAMES, Episode, EpisodeError, ListEpisodes, LoadEpisode
 from wbil.learning.models import PBLSTM, AutoEncoder, ImagesToTensor, LayerStructure, Normalizer, WrenchFeatures
-from wbil.learning.stall_probe import FindStops
+from wbil.learning.stall_probe import STILL_RAD, FindStops
 from wbil.models.jaxon import BODY_JOINT_NAMES, HAND_JOINT_NAMES, JOINT_NAMES
 
 
@@ -876,7 +876,7 @@ def CommandStepRms(model: PBLSTM, sequences: Sequences, command_std: np.ndarray,
     rest after the task, TrainConfig.idle_end_steps, included) and the first ``dims``
     command dimensions (None: all; a whole-body command's body joints, not its fingers),
     in the command's own units (rad), both over all steps and over the demonstrator's
-    still steps (its command moves no joint more than 0.005 rad), where holding is exact.
+    still steps (its command moves no joint more than STILL_RAD, 0.005 rad), where holding is exact.
     A network that does no better than the hold over all steps, and errs at the still
     steps, is too coarse for a fine aim (docs/learning.md, "The command as a step")."""
     batch = sequences.Batch(torch.arange(sequences.state.shape[0]), 0, sequences.state.shape[1])
@@ -888,7 +888,7 @@ def CommandStepRms(model: PBLSTM, sequences: Sequences, command_std: np.ndarray,
     network = predicted_u[..., :dims] * scale[:dims] - target
     hold = inputs_u[..., :dims] * scale[:dims] - target
     real = batch[MASK][:, 1:] > 0
-    still = real & (hold.abs().amax(dim=-1) <= 0.005)
+    still = real & (hold.abs().amax(dim=-1) <= STILL_RAD)
 
     def Rms(error, where):
         return float(torch.sqrt((error[where] ** 2).mean())) if bool(where.any()) else None

@@ -272,6 +272,11 @@ def BoxLiftDemonstration(
 # grasping hand's side) and up it carries the tab, and how high above the table it lets go.
 CLOTH_APPROACH_ABOVE = 0.08
 CLOTH_GRASP_ABOVE = 0.015
+# How long (s) the hand hovers still at the grasp height before the trigger closes. 2 s
+# (was 1 s): a policy trained on the 1 s hover closed ~1 cm higher than the demonstrator,
+# a blur of the short still hover with the lift after it (docs/learning.md, "The cloth's
+# misses: the hand 1 cm too high"); the operator keeps correcting the hand meanwhile.
+CLOTH_HOVER_S = 2.0
 # Back and up from the tab's rest place (m). Up high enough that the cloth hangs from
 # the hand clear of the cube's far side: at 0.30 m its far edge stayed on the table and
 # dragged against the cube (3 of seeds 0-5 ended covered, 0.2-0.5 uncovered).
@@ -308,7 +313,7 @@ def ClothDemonstration(layout: TaskLayout, style: DemonstratorStyle) -> Scripted
     plan.Servo(hand, gain=2.0)
     plan.Move(1.5, **{hand: At(0.0, 0.0, above)})
     plan.Move(1.5, **{hand: At(0.0, 0.0, CLOTH_GRASP_ABOVE - 0.5 * style.depth_extra)})
-    plan.Wait(1.0)
+    plan.Wait(CLOTH_HOVER_S)
     plan.Move(0.6, triggers=(1.0, 0.0))
     plan.Pause()
     back, up = CLOTH_PULL_BACK, CLOTH_PULL_UP + style.lift_extra

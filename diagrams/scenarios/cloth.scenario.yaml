@@ -27,8 +27,9 @@ task: cloth
 # keep-out").
 controller: {hfpg_arms_pelvis: opg}
 # An autonomous run (wbil eval) lasts as long as the slowest of the recorded
-# demonstrations (seeds 0-24: 18.9-24.5 s) and a little more.
-teleop: {autonomy_duration_s: 26.0}
+# demonstrations (seeds 0-24: 18.9-24.5 s with the 1 s hover before the close; the
+# demonstrator now hovers 2 s) and a little more.
+teleop: {autonomy_duration_s: 27.0}
 # wbil train on these demonstrations: the image latent's first two numbers learn the
 # cube's place on the layout, and the finger commands are held with the observations so
 # that the close is timed from memory while the reach still reads the body's commands
