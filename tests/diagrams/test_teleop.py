@@ -175,9 +175,9 @@ def test_scripted_cloth_pulls_the_cloth_off_the_cube():
     closed = metrics["grasp_closed_min_distance_m"]
     assert closed == pytest.approx(metrics["grasp_events"][0][2], abs=1e-4)
     assert np.linalg.norm(metrics["grasp_closed_offset_m"]) == pytest.approx(closed, abs=1e-3)
-    # The demonstrator hovers over the tab with the fingers open, then closes (seed 0: 1.72 s
-    # within the capture distance with the 1 s hover, CLOTH_HOVER_S 2 s adds 1 s); a policy
-    # stalled at the tab runs this to the run's end.
+    # The demonstrator hovers over the tab with the fingers open, then closes (seed 0: 2.72 s
+    # within the capture distance with CLOTH_HOVER_S 2 s, 1.72 s with the earlier 1 s); a
+    # policy stalled at the tab runs this to the run's end.
     assert 1.5 < metrics["grasp_open_in_reach_s"] < 4.0, metrics
     # Seed 0 uncovers 0.84 of the cube (success: >= 0.8). The pull barely clears the cube,
     # so this regression bound asks for most of it, not for the success margin.
