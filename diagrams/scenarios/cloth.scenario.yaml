@@ -27,14 +27,15 @@ task: cloth
 # keep-out").
 controller: {hfpg_arms_pelvis: opg}
 # An autonomous run (wbil eval) lasts as long as the slowest of the recorded
-# demonstrations (seeds 0-24: 18.9-24.5 s with the 1 s hover before the close; the
-# demonstrator now hovers 2 s) and a little more.
+# demonstrations (seeds 0-34 with the 2 s hover before the close: 19.3-25.5 s; 18.9-24.5 s
+# with the 1 s hover before) and a little more.
 teleop: {autonomy_duration_s: 27.0}
 # wbil train on these demonstrations: the image latent's first two numbers learn the
 # cube's place on the layout, and the finger commands are held with the observations so
 # that the close is timed from memory while the reach still reads the body's commands
 # (docs/learning.md, "The cloth's recipe in its scenario": training seeds 0, 1 and 2 on
-# 34 demonstrations 20, 15 and 14 / 20). The hold at the demonstrator's stops
+# 34 demonstrations 20, 15 and 14 / 20; on 34 demonstrations with the 2 s hover, "A 2 s
+# hover in the cloth demonstrator": 14, 19 and 20 / 20). The hold at the demonstrator's stops
 # (hands_and_stops) removed the stall after the grasp on seeds 1 and 2 but missed the
 # reach on seed 0 ("The cloth's pull"); the hold at the grasp's stop only
 # (hands_and_grasp_stops) did 14, 9, 17 / 20, its pull early on seed 1 ("The cloth's

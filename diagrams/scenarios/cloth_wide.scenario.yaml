@@ -30,6 +30,6 @@ task: cloth
 # cloth scenario keeps the default: there 20 cost seed 8 its grasp.
 controller: {hfpg_arms_pelvis: opg, opg_root_orientation_weight: 20.0}
 # An autonomous run (wbil eval) lasts as long as the slowest of the recorded
-# demonstrations (seeds 0-24: 18.9-24.5 s with the 1 s hover before the close; the
-# demonstrator now hovers 2 s) and a little more.
+# demonstrations and a little more (measured on cloth.scenario.yaml's layouts, seeds 0-34
+# with the 2 s hover before the close: 19.3-25.5 s; not measured on these wider ones).
 teleop: {autonomy_duration_s: 27.0}
