@@ -358,7 +358,7 @@ def train(
     ensemble: int | None = typer.Option(
         None,
         help="PB-LSTMs trained from seeds seed, seed + 1, ... whose predictions the policy averages "
-        "(default: the config's)",
+        "(default: the scenario's training.ensemble, else the config's)",
     ),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object with the summary"),
 ):
@@ -435,6 +435,7 @@ def train(
         "onset_weight": onset_weight,
         "onset_stops": onset_stops,
         "onset_joints": onset_joints,
+        "ensemble": ensemble,
     }
     for name, value in settings.items():
         if given[name] is None:
@@ -495,6 +496,7 @@ TRAINING_SETTINGS = (
     "onset_weight",
     "onset_stops",
     "onset_joints",
+    "ensemble",
 )
 
 

@@ -190,6 +190,10 @@ class TrainingConfig:
     onset_weight: float | None = None
     onset_stops: str | None = None
     onset_joints: str | None = None
+    # TrainConfig.ensemble: how many PB-LSTMs (seeds seed, seed + 1, ...) the policy
+    # averages (the cloth's spread over training seeds, docs/learning.md "An ensemble of
+    # 8 on the cloth").
+    ensemble: int | None = None
 
 
 @dataclass
@@ -335,6 +339,8 @@ def _Validate(scenario: Scenario, source: str):
     from wbil.learning.config import COMMAND_HOLD_JOINTS, LAYOUT_LATENT_TARGETS, ONSET_JOINTS, ONSET_STOPS
 
     training = scenario.training
+    if training.ensemble is not None and training.ensemble < 1:
+        fail("training.ensemble", "must be a whole number of networks >= 1")
     for name in ("layout_latent_weight", "onset_weight"):
         weight = getattr(training, name)
         if weight is not None and not (weight >= 0.0 and math.isfinite(weight)):

@@ -257,6 +257,13 @@ def test_train_takes_the_tasks_training_settings_from_the_demonstrations_scenari
         {"onset_weight": 5.0, "onset_stops": "body", "onset_joints": "body"},
         [str(onset)],
     )
+    # And the ensemble's size.
+    ensemble = tmp_path / "ensemble.scenario.yaml"
+    ensemble.write_text("name: ensemble\ntraining: {command_hold: 0.5, ensemble: 8}\n")
+    assert TaskTrainingSettings([Data("ensemble", [str(ensemble)])]) == (
+        {"command_hold": 0.5, "ensemble": 8},
+        [str(ensemble)],
+    )
 
 
 def test_train_residual_command_option_reaches_the_network(tmp_path):
@@ -272,6 +279,26 @@ def test_train_residual_command_option_reaches_the_network(tmp_path):
     result = _Run("train", *args, "--out", str(tmp_path / "a"))
     assert result.returncode == 0, result.stderr
     assert json.loads(result.stdout)["config"]["pblstm"]["residual_command"] is False
+
+
+def test_train_takes_the_ensemble_size_from_the_scenario_unless_the_option_sets_it(tmp_path):
+    from wbil.learning.episodes import WriteEpisode
+    from wbil.learning.synthetic import MakeSyntheticEpisode
+
+    scenario = tmp_path / "pair.scenario.yaml"
+    scenario.write_text("name: pair\ntraining: {ensemble: 2}\n")
+    for seed in range(2):
+        episode = MakeSyntheticEpisode(length=6, seed=seed)
+        episode.metadata.scenario = str(scenario)
+        WriteEpisode(tmp_path / "demos", episode)
+    args = ("--data", str(tmp_path / "demos"), "--epochs", "1", "--budget", "60", "--json")
+    result = _Run("train", *args, "--out", str(tmp_path / "r"))
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert summary["config"]["ensemble"] == 2 and summary["pblstm"]["ensemble"] == 2
+    result = _Run("train", *args, "--out", str(tmp_path / "one"), "--ensemble", "1")
+    assert result.returncode == 0, result.stderr
+    assert json.loads(result.stdout)["config"]["ensemble"] == 1
 
 
 def _ProbeData(tmp_path, length):

@@ -96,6 +96,11 @@ def test_controller_opg_settings_are_checked():
     assert LoadScenarioFromString("training: {onset_joints: body}").training.onset_joints == "body"
     with pytest.raises(ScenarioError, match=r"training\.onset_joints.*'arms' is not one of"):
         LoadScenarioFromString("training: {onset_joints: arms}")
+    assert LoadScenarioFromString("training: {ensemble: 8}").training.ensemble == 8
+    assert LoadScenarioFromString("name: x").training.ensemble is None
+    for bad in ("0", "-2", "2.5"):
+        with pytest.raises(ScenarioError, match=r"ensemble"):
+            LoadScenarioFromString(f"training: {{ensemble: {bad}}}")
     with pytest.raises(ScenarioError, match=r"controller\.opg_joint_limits\.KNEE': unknown joint"):
         LoadScenarioFromString("controller: {opg_joint_limits: {KNEE: [0.25, 1.0]}}")
     with pytest.raises(ScenarioError, match=r"controller\.opg_joint_limits\.RLEG_JOINT3"):
