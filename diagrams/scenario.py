@@ -191,8 +191,8 @@ class TrainingConfig:
     onset_stops: str | None = None
     onset_joints: str | None = None
     # TrainConfig.ensemble: how many PB-LSTMs (seeds seed, seed + 1, ...) the policy
-    # averages (the cloth's spread over training seeds, docs/learning.md "An ensemble of
-    # 8 on the cloth").
+    # averages. No scenario sets it: 8 did no better than TrainConfig's 4 on the cloth
+    # (docs/learning.md, "An ensemble of 8 on the cloth").
     ensemble: int | None = None
 
 
