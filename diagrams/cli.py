@@ -12,7 +12,7 @@ import sys
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import typer
-from wbil.diagrams.scenario import BuiltinScenarioNames, LoadScenario, ScenarioError
+from wbil.diagrams.scenario import BuiltinScenarioNames, LoadScenario, RealTimeProfile, ScenarioError
 
 app = typer.Typer(
     add_completion=False,
@@ -146,6 +146,12 @@ def teleop(
     lcm_url: str | None = typer.Option(None, help="LCM URL for --operator lcm (default: udpm multicast on this host)"),
     save_operator: str | None = typer.Option(None, help="save the operator stream to this .npz (for replay:PATH)"),
     no_camera: bool = typer.Option(False, "--no-camera", help="run without the head camera (faster)"),
+    realtime_profile: bool = typer.Option(
+        False,
+        "--realtime-profile",
+        help="the plant at 2 ms and the balance controller at 250 Hz (live operators: keeps up with "
+        "real time on a 2-core machine; the docs' task figures use the scenario's settings)",
+    ),
     episodes: int | None = typer.Option(
         None, help="scripted: run this many seeds (seed, seed + 1, ...; seed default 0) and report the success count"
     ),
@@ -158,6 +164,11 @@ def teleop(
     """Teleoperate a task through the paper's pipeline and report success and timing."""
     loaded = _LoadTaskScenario(task)
     _SetDemonstrator(loaded, demonstrator)
+    if realtime_profile:
+        try:
+            RealTimeProfile(loaded)  # refused tasks fail here, before any run
+        except ScenarioError as e:
+            _Fail(str(e))
     if episodes is not None:
         if operator != "scripted" or meshcat or html or save_operator or duration is not None:
             _Fail(
@@ -167,13 +178,18 @@ def teleop(
         if episodes < 1 or workers < 1:
             _Fail("--episodes and --workers must be at least 1")
         _PrintResult(
-            _TeleopEpisodes(task, loaded, episodes, seed or 0, workers, not no_camera, as_json, demonstrator), as_json
+            _TeleopEpisodes(
+                task, loaded, episodes, seed or 0, workers, not no_camera, as_json, demonstrator, realtime_profile
+            ),
+            as_json,
         )
         return
     if duration is not None and not (duration > 0 and math.isfinite(duration)):
         _Fail(f"--duration must be a positive number of seconds, got {duration}")
     if no_camera:
         loaded.camera.enabled = False
+    if realtime_profile:
+        loaded = RealTimeProfile(loaded)
     viewer = _MakeMeshcat(meshcat or operator == "meshcat", html)
     from wbil.diagrams.teleop import RunTeleop
 
@@ -214,6 +230,9 @@ def teleop(
         recorder["system"].Save(save_operator)
         result["operator_stream"] = save_operator
     result.pop("hand_feedback_z_trace_N", None)
+    result["realtime_profile"] = realtime_profile
+    result["plant_time_step_s"] = loaded.plant.time_step
+    result["wbc_rate_hz"] = loaded.controller.wbc_rate_hz
     _PrintResult(result, as_json)
 
 
@@ -503,12 +522,14 @@ TRAINING_SETTINGS = (
 def _TeleopWorker(job):
     from wbil.diagrams.teleop import RunTeleop
 
-    task, seed, camera, demonstrator = job
+    task, seed, camera, demonstrator, realtime_profile = job
     try:
         scenario = LoadScenario(task)
         scenario.camera.enabled = scenario.camera.enabled and camera
         if demonstrator is not None:
             scenario.teleop.demonstrator = demonstrator
+        if realtime_profile:
+            scenario = RealTimeProfile(scenario)
         result = RunTeleop(scenario, seed=seed)
     except Exception as error:  # one failed run is reported, the others go on
         return {"seed": seed, "success": False, "fell": False, "error": f"{type(error).__name__}: {error}"}
@@ -517,7 +538,15 @@ def _TeleopWorker(job):
 
 
 def _TeleopEpisodes(
-    task: str, loaded, episodes: int, seed: int, workers: int, camera: bool, as_json: bool, demonstrator=None
+    task: str,
+    loaded,
+    episodes: int,
+    seed: int,
+    workers: int,
+    camera: bool,
+    as_json: bool,
+    demonstrator=None,
+    realtime_profile: bool = False,
 ) -> dict:
     """Scripted teleoperation of ``episodes`` seeded layouts: the success count (issue 5's
     figure), falls, and each run's outcome, metrics, hand tracking and timing."""
@@ -526,13 +555,14 @@ def _TeleopEpisodes(
     from wbil.diagrams.collect import RunSeeds
 
     start = time.perf_counter()
-    jobs = [(task, seed + k, camera, demonstrator) for k in range(episodes)]
+    jobs = [(task, seed + k, camera, demonstrator, realtime_profile) for k in range(episodes)]
     runs = sorted(RunSeeds(_TeleopWorker, jobs, workers, not as_json), key=lambda r: r["seed"])
     header = {
         "task": loaded.task,
         "operator": "scripted",
         "demonstrator": loaded.teleop.demonstrator,
         "camera": bool(loaded.camera.enabled and camera),
+        "realtime_profile": realtime_profile,
     }
     result = _SeedsSummary(header, runs, seed, episodes, "hand_error_rms_m", as_json)
     result["wall_time_s"] = time.perf_counter() - start

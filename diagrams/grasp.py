@@ -31,6 +31,9 @@ GRASP_POINT = np.array([0.0125, 0.0, -0.036])
 CAPTURE_DISTANCE = 0.03
 CLOSE_THRESHOLD = 0.5
 OPEN_THRESHOLD = 0.3
+# How far (m) the tab's centre lies from the grasp point when the hand is still clear of
+# the cloth: the tab's place there is the reference of ``ClothGrasp.tab_moved``.
+CLEAR_DISTANCE = 0.06
 # The hand's grasp orientation (world): palm toward the robot and tilted down, fingers
 # pointing down and 24 deg forward, so that the open thumb and finger tips are level
 # (the thumb tip's axis is 2 cm higher than the index tip's in the hand frame).
@@ -95,6 +98,14 @@ class ClothGrasp:
         # fingers were open (s). The demonstrator hovers there for 1-2 s, then closes; a
         # policy that stalls at the tab (never closes) runs it up to the end of the run.
         self.open_in_reach_s = 0.0
+        # How far the hand pushed the tab before the fingers closed (world, m): the tab's
+        # centre when the closure first reached CLOSE_THRESHOLD, from where it lay the last
+        # time the grasp point was CLEAR_DISTANCE or more away with the fingers open. The
+        # demonstrator's vertical descent onto the tab presses it forward and down on most
+        # layouts (seeds 34 and 1005: +3.1 / +3.0 cm in x, -0.2 / -0.1 in y, -1.8 in z; seed
+        # 0: 0.2 cm); a hand landing beside it and steering onto it drags it aside.
+        self.tab_moved: list[float] | None = None
+        self._p_tab_clear: np.ndarray | None = None
         self._last_time: float | None = None
 
     def Start(self, root):
@@ -111,12 +122,15 @@ class ClothGrasp:
         plant_context = self._plant.GetMyContextFromRoot(root)
         return FingerClosure([j.get_angle(plant_context) for j in self._joints])
 
+    def TabPosition(self, root) -> np.ndarray:
+        """The tab's centre (world, m)."""
+        return self._task.grasp_tab.EvalPoseInWorld(self._plant.GetMyContextFromRoot(root)).translation()
+
     def Offset(self, root) -> np.ndarray:
         """The tab's centre from the hand's grasp point (world, m)."""
         plant_context = self._plant.GetMyContextFromRoot(root)
         p_grasp = self._frame.CalcPoseInWorld(plant_context) @ GRASP_POINT
-        p_tab = self._task.grasp_tab.EvalPoseInWorld(plant_context).translation()
-        return p_tab - p_grasp
+        return self.TabPosition(root) - p_grasp
 
     def Sample(self, root):
         from wbil.diagrams.task_objects import SetClothGraspActive
@@ -130,6 +144,10 @@ class ClothGrasp:
         if in_reach_open and self._last_time is not None:
             self.open_in_reach_s += time - self._last_time
         self._last_time = time
+        if not self.events and closure < CLOSE_THRESHOLD and distance >= CLEAR_DISTANCE:
+            self._p_tab_clear = self.TabPosition(root)
+        if self.tab_moved is None and closure >= CLOSE_THRESHOLD and self._p_tab_clear is not None:
+            self.tab_moved = [round(float(v), 4) for v in self.TabPosition(root) - self._p_tab_clear]
         if not self.active and closure >= CLOSE_THRESHOLD and distance < self.closed_min_distance:
             self.closed_min_distance = distance
             self.closed_offset = [round(float(v), 4) for v in offset]

@@ -9,6 +9,7 @@ is read as a file. Every field is documented where it is declared.
 Errors name the file and the offending field (``ScenarioError``).
 """
 
+import copy
 import dataclasses
 import math
 import typing
@@ -396,6 +397,31 @@ def LoadScenarioFromString(text: str, source: str = "<string>") -> Scenario:
         raise ScenarioError(f"{source}: {e}") from None
     _Validate(scenario, source)
     return scenario
+
+
+# The real-time profile (docs/teleop.md "Real-time budget"), for live operators (Meshcat,
+# a device over LCM): the plant stepped at 2 ms (JAXON's own control period) instead of
+# 1 ms, and the WholeBodyController at 250 Hz instead of 500 (its model update at 50 Hz).
+# On this 2-core machine it takes the trash can and the box lift past real time (seeds
+# 0-19 scripted: 20 / 20 each). The cloth is refused: it stays at a third of real time
+# and its scripted seeds 0-19 did 17 / 20 with a fall (19 / 20, no fall, at 1 ms). Every
+# task and policy figure of the docs is measured with the scenarios' own settings.
+REALTIME_PLANT_TIME_STEP = 0.002
+REALTIME_WBC_RATE_HZ = 250.0
+REALTIME_PROFILE_REFUSED_TASKS = ("cloth",)
+
+
+def RealTimeProfile(scenario: Scenario) -> Scenario:
+    """A copy of ``scenario`` with the real-time profile's plant step and WBC rate."""
+    if scenario.task in REALTIME_PROFILE_REFUSED_TASKS:
+        raise ScenarioError(
+            f"{scenario.name}: the real-time profile is not for the {scenario.task} task (at a 2 ms step its "
+            "scripted runs missed the grasp and fell; it stays below real time): run it without --realtime-profile"
+        )
+    plant = copy.deepcopy(scenario.plant)
+    plant.time_step = REALTIME_PLANT_TIME_STEP
+    controller = dataclasses.replace(scenario.controller, wbc_rate_hz=REALTIME_WBC_RATE_HZ)
+    return dataclasses.replace(scenario, plant=plant, controller=controller)
 
 
 def LoadScenario(name_or_path: str) -> Scenario:

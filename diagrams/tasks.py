@@ -198,6 +198,8 @@ class ClothMonitor(TaskMonitor):
             "grasp_closed_offset_m": self.grasp.closed_offset if self.grasp is not None else None,
             # Before the first catch, the time the tab lay within reach of the open fingers.
             "grasp_open_in_reach_s": round(self.grasp.open_in_reach_s, 3) if self.grasp is not None else None,
+            # How far the hand pushed the tab before the fingers closed (diagrams/grasp.py).
+            "grasp_tab_moved_m": self.grasp.tab_moved if self.grasp is not None else None,
         }
 
 

@@ -66,6 +66,18 @@ def test_teleop_json_reports_task_timing_and_outcome():
     assert report["success"] is False  # one second is too short to open the lid
     for key in ("opg_p50", "opg_p95", "hfpg_p50", "hfpg_p95", "wbc_p50", "wbc_p95"):
         assert report["timing_ms"][key] > 0
+    assert report["realtime_profile"] is False
+    assert report["plant_time_step_s"] == 0.001 and report["wbc_rate_hz"] == 500.0
+
+
+def test_teleop_realtime_profile_steps_the_plant_at_2_ms_and_the_wbc_at_250_hz():
+    args = ("teleop", "--task", "trash_can", "--duration", "1.0", "--no-camera", "--seed", "4", "--json")
+    result = _Run(*args, "--realtime-profile")
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert report["realtime_profile"] is True
+    assert report["plant_time_step_s"] == 0.002 and report["wbc_rate_hz"] == 250.0
+    assert report["fell"] is False and report["timing_ms"]["wbc_p50"] > 0
 
 
 def test_bench_rtf_unknown_task_is_a_clear_error():
@@ -83,6 +95,8 @@ def test_teleop_bad_operator_is_a_clear_error():
         (("teleop", "--operator", "replay:/nonexistent.npz"), "/nonexistent.npz"),
         (("teleop", "--task", "box_lift", "--demonstrator", "clock"), "--demonstrator must be one of script, reactive"),
         (("teleop", "--task", "cloth", "--demonstrator", "reactive"), "box_lift only"),
+        (("teleop", "--task", "cloth", "--realtime-profile"), "not for the cloth task"),
+        (("teleop", "--task", "cloth", "--episodes", "2", "--realtime-profile"), "not for the cloth task"),
         (
             ("collect", "--task", "trash_can", "--episodes", "1", "--out", "/tmp/x", "--demonstrator", "reactive"),
             "box_lift only",

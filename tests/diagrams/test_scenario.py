@@ -3,6 +3,7 @@ from wbil.diagrams.scenario import (
     BuiltinScenarioNames,
     LoadScenario,
     LoadScenarioFromString,
+    RealTimeProfile,
     ScenarioError,
 )
 
@@ -21,6 +22,24 @@ def test_defaults():
     assert scenario.plant.time_step == 0.001
     assert scenario.plant.discrete_contact_approximation == "sap"
     assert scenario.camera.width == 128 and scenario.camera.height == 96
+
+
+def test_realtime_profile_changes_the_plant_step_and_the_wbc_rate_of_a_copy():
+    from wbil.diagrams.teleop import MakeTeleopDiagram
+
+    scenario = LoadScenario("box_lift")
+    fast = RealTimeProfile(scenario)
+    assert (fast.plant.time_step, fast.controller.wbc_rate_hz) == (0.002, 250.0)
+    assert (scenario.plant.time_step, scenario.controller.wbc_rate_hz) == (0.001, 500.0)  # untouched
+    # The rest of the scenario is the task's own.
+    assert fast.plant.discrete_contact_approximation == "sap" and fast.objects == scenario.objects
+    assert fast.controller.opg_com_weight == scenario.controller.opg_com_weight == 30.0
+    diagram, info = MakeTeleopDiagram(fast, seed=0)
+    assert info.station.plant.time_step() == 0.002
+    assert diagram.GetSubsystemByName("whole_body_controller").params.period == pytest.approx(0.004)
+    # The cloth is refused (its scripted runs missed grasps and fell at 2 ms).
+    with pytest.raises(ScenarioError, match="real-time profile is not for the cloth task"):
+        RealTimeProfile(LoadScenario("cloth"))
 
 
 def test_unknown_field_names_file_and_path():

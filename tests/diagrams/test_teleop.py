@@ -152,6 +152,38 @@ def test_cloth_grasp_catches_only_a_closed_hand_near_the_tab_and_lets_go_when_it
     assert not NextGraspActive(True, 0.1, near)  # released when the trigger opens
 
 
+def test_cloth_grasp_reports_how_far_the_tab_moved_before_the_close():
+    """ClothGrasp on the real cloth station: the tab's place while the open hand is clear of
+    it is the reference; the push is read when the (measured) fingers first close."""
+    from pydrake.math import RigidTransform
+    from wbil.diagrams.grasp import ClothGrasp
+    from wbil.diagrams.station import MakeStation
+    from wbil.systems.tablis_interface import TablisInterfaceParams
+
+    station, info = MakeStation(_Scenario("cloth"), seed=2)
+    (placement,) = [p for p in info.objects if p.kind == "cloth"]
+    task = placement.handles
+    grasp = ClothGrasp(station, info, task, "right")
+    root = station.CreateDefaultContext()
+    context = info.plant.GetMyContextFromRoot(root)
+    grasp.Start(root)
+    assert np.linalg.norm(grasp.Offset(root)) > 0.06  # the start pose's hand is far from the tab
+    grasp.Sample(root)
+    assert grasp.tab_moved is None  # the fingers have not closed
+    X = task.grasp_tab_joint.GetPose(context)
+    push = np.array([0.01, 0.02, -0.005])
+    task.grasp_tab_joint.SetPose(context, RigidTransform(X.rotation(), X.translation() + push))
+    for suffix, angle in TablisInterfaceParams().closed_angles.items():  # a fully pulled trigger
+        info.plant.GetJointByName("R_" + suffix, info.robot).set_angle(context, angle)
+    assert grasp.Closure(root) == pytest.approx(1.0)
+    grasp.Sample(root)
+    np.testing.assert_allclose(grasp.tab_moved, push, atol=1e-4)
+    # Read once: later motion of the tab does not change it.
+    task.grasp_tab_joint.SetPose(context, X)
+    grasp.Sample(root)
+    np.testing.assert_allclose(grasp.tab_moved, push, atol=1e-4)
+
+
 def test_cloth_scene_weld_starts_off_and_the_layout_shows_the_tab():
     from wbil.diagrams.teleop import TaskLayoutOf
     from wbil.systems.task_demonstrators import DEMONSTRATIONS
@@ -179,6 +211,11 @@ def test_scripted_cloth_pulls_the_cloth_off_the_cube():
     # within the capture distance with CLOTH_HOVER_S 2 s, 1.72 s with the earlier 1 s); a
     # policy stalled at the tab runs this to the run's end.
     assert 1.5 < metrics["grasp_open_in_reach_s"] < 4.0, metrics
+    # The demonstrator comes down onto the tab from straight above: seed 0's hand moved it
+    # 0.2 cm before the close (seeds 34 and 1005: 3 cm forward, pressed down), never aside.
+    moved = np.asarray(metrics["grasp_tab_moved_m"])
+    assert moved.shape == (3,) and np.all(np.isfinite(moved)), metrics
+    assert abs(moved[1]) < 0.01, metrics
     # Seed 0 uncovers 0.84 of the cube (success: >= 0.8). The pull barely clears the cube,
     # so this regression bound asks for most of it, not for the success margin.
     assert metrics["uncovered_fraction_end"] > 0.5, metrics
