@@ -166,7 +166,7 @@ def teleop(
     _SetDemonstrator(loaded, demonstrator)
     if realtime_profile:
         try:
-            RealTimeProfile(loaded)  # refused tasks fail here, before any run
+            loaded = RealTimeProfile(loaded)  # refused tasks fail here, before any run
         except ScenarioError as e:
             _Fail(str(e))
     if episodes is not None:
@@ -188,8 +188,6 @@ def teleop(
         _Fail(f"--duration must be a positive number of seconds, got {duration}")
     if no_camera:
         loaded.camera.enabled = False
-    if realtime_profile:
-        loaded = RealTimeProfile(loaded)
     viewer = _MakeMeshcat(meshcat or operator == "meshcat", html)
     from wbil.diagrams.teleop import RunTeleop
 

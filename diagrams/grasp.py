@@ -102,7 +102,7 @@ class ClothGrasp:
         # centre when the closure first reached CLOSE_THRESHOLD, from where it lay the last
         # time the grasp point was CLEAR_DISTANCE or more away with the fingers open. The
         # demonstrator's vertical descent onto the tab presses it forward and down on most
-        # layouts (seeds 34 and 1005: +3.1 / +3.0 cm in x, -0.2 / -0.1 in y, -1.8 in z; seed
+        # layouts (seeds 34 and 1005: +3.1 / +3.0 cm in x, -0.2 / -0.05 in y, -1.8 in z; seed
         # 0: 0.2 cm); a hand landing beside it and steering onto it drags it aside.
         self.tab_moved: list[float] | None = None
         self._p_tab_clear: np.ndarray | None = None
@@ -146,7 +146,7 @@ class ClothGrasp:
         self._last_time = time
         if not self.events and closure < CLOSE_THRESHOLD and distance >= CLEAR_DISTANCE:
             self._p_tab_clear = self.TabPosition(root)
-        if self.tab_moved is None and closure >= CLOSE_THRESHOLD and self._p_tab_clear is not None:
+        elif self.tab_moved is None and closure >= CLOSE_THRESHOLD and self._p_tab_clear is not None:
             self.tab_moved = [round(float(v), 4) for v in self.TabPosition(root) - self._p_tab_clear]
         if not self.active and closure >= CLOSE_THRESHOLD and distance < self.closed_min_distance:
             self.closed_min_distance = distance

@@ -418,10 +418,10 @@ def RealTimeProfile(scenario: Scenario) -> Scenario:
             f"{scenario.name}: the real-time profile is not for the {scenario.task} task (at a 2 ms step its "
             "scripted runs missed the grasp and fell; it stays below real time): run it without --realtime-profile"
         )
-    plant = copy.deepcopy(scenario.plant)
-    plant.time_step = REALTIME_PLANT_TIME_STEP
-    controller = dataclasses.replace(scenario.controller, wbc_rate_hz=REALTIME_WBC_RATE_HZ)
-    return dataclasses.replace(scenario, plant=plant, controller=controller)
+    fast = copy.deepcopy(scenario)  # nothing shared with the original
+    fast.plant.time_step = REALTIME_PLANT_TIME_STEP
+    fast.controller.wbc_rate_hz = REALTIME_WBC_RATE_HZ
+    return fast
 
 
 def LoadScenario(name_or_path: str) -> Scenario:
