@@ -149,8 +149,8 @@ def teleop(
     realtime_profile: bool = typer.Option(
         False,
         "--realtime-profile",
-        help="the plant at 2 ms and the balance controller at 250 Hz (live operators: keeps up with "
-        "real time on a 2-core machine; the docs' task figures use the scenario's settings)",
+        help="the plant at 2 ms and the balance controller at 250 Hz (live operators: 1.4-1.6x faster, "
+        "about real time on a 2-core machine; the docs' task figures use the scenario's settings)",
     ),
     episodes: int | None = typer.Option(
         None, help="scripted: run this many seeds (seed, seed + 1, ...; seed default 0) and report the success count"

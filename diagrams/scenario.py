@@ -402,8 +402,9 @@ def LoadScenarioFromString(text: str, source: str = "<string>") -> Scenario:
 # The real-time profile (docs/teleop.md "Real-time budget"), for live operators (Meshcat,
 # a device over LCM): the plant stepped at 2 ms (JAXON's own control period) instead of
 # 1 ms, and the WholeBodyController at 250 Hz instead of 500 (its model update at 50 Hz).
-# On this 2-core machine it takes the trash can and the box lift past real time (seeds
-# 0-19 scripted: 20 / 20 each). The cloth is refused: it stays at a third of real time
+# On this 2-core machine it ran the trash can and the box lift 1.4-1.6 times faster than
+# the defaults: past real time at the machine's faster hours (1.48, 1.30), not at its
+# slower (trash 0.72); scripted seeds 0-19: 20 / 20 each. The cloth is refused: it stays at a third of real time
 # and its scripted seeds 0-19 did 17 / 20 with a fall (19 / 20, no fall, at 1 ms). Every
 # task and policy figure of the docs is measured with the scenarios' own settings.
 REALTIME_PLANT_TIME_STEP = 0.002
