@@ -158,6 +158,10 @@ class TeleopConfig:
     # "reactive" (a state machine on the task state, systems/reactive_demonstrator.py;
     # box_lift only), the DAgger expert.
     demonstrator: str = "script"
+    # The script demonstrator's deliberate reach error (m, per horizontal axis, drawn per
+    # seed; cloth only): its first reach misses by up to this and it then corrects
+    # (corrective demonstrations, task_demonstrators.MakeDemonstrator). 0: none.
+    approach_error_m: float = 0.0
 
 
 @dataclass
@@ -334,6 +338,13 @@ def _Validate(scenario: Scenario, source: str):
         fail("controller.opg_com_weight", "must be positive")
     if controller.opg_root_orientation_weight is not None and not controller.opg_root_orientation_weight > 0:
         fail("controller.opg_root_orientation_weight", "must be positive")
+    from wbil.systems.task_demonstrators import APPROACH_ERROR_TASKS, MAX_APPROACH_ERROR_M
+
+    error = scenario.teleop.approach_error_m
+    if not 0.0 <= error <= MAX_APPROACH_ERROR_M:
+        fail("teleop.approach_error_m", f"must be within [0, {MAX_APPROACH_ERROR_M}] m, got {error}")
+    if error > 0.0 and scenario.task not in APPROACH_ERROR_TASKS:
+        fail("teleop.approach_error_m", f"is for the {', '.join(APPROACH_ERROR_TASKS)} demonstrator only")
     hold = scenario.training.command_hold
     if hold is not None and not 0.0 <= hold <= 1.0:
         fail("training.command_hold", "must be within [0, 1]")

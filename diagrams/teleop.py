@@ -83,7 +83,7 @@ def _MakeScriptedOperator(scenario: Scenario, station, info: StationInfo, seed: 
         raise ValueError(f"unknown demonstrator '{kind}' (have: {', '.join(DEMONSTRATORS)})")
     layout = TaskLayoutOf(info)
     if kind == "script":
-        return MakeDemonstrator(scenario.task, layout, seed)
+        return MakeDemonstrator(scenario.task, layout, seed, scenario.teleop.approach_error_m)
     if scenario.task != "box_lift":
         raise ValueError(f"the reactive demonstrator does box_lift only, not '{scenario.task}'")
     style = StyleOf(seed)

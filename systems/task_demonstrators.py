@@ -286,13 +286,21 @@ CLOTH_ASIDE = 0.30
 CLOTH_DROP_ABOVE = 0.12
 
 
-def ClothDemonstration(layout: TaskLayout, style: DemonstratorStyle) -> ScriptedOperator:
+def ClothDemonstration(
+    layout: TaskLayout, style: DemonstratorStyle, approach_error: tuple[float, float] = (0.0, 0.0)
+) -> ScriptedOperator:
     """Reach the cloth's grasp tab with the right hand (the grasp orientation of
     diagrams/grasp.py: palm toward the robot, finger tips level just above the tab), pull
     the trigger (the grasp catches the tab), pull the cloth back and up off the cube,
     carry it aside to the right, lower it beside the table and open the trigger to drop
     it, then bring the hand back. From the reach on the operator watches the hand and
-    corrects it (VisualServo)."""
+    corrects it (VisualServo).
+
+    ``approach_error`` (m, world x and y) misplaces the first reach on purpose: the hand
+    arrives at the approach height that far from where the operator meant, and the next
+    move (to straight above the tab) corrects it. Demonstrations with such errors show a
+    learner how to recover from a reach that went astray (noise injected into the
+    demonstrator, as in DART; ``teleop.approach_error_m``)."""
     from wbil.diagrams.grasp import GRASP_POINT, R_WGRASP
 
     hand = "right_hand"
@@ -309,7 +317,8 @@ def ClothDemonstration(layout: TaskLayout, style: DemonstratorStyle) -> Scripted
     plan.Press(*RECORD)
     plan.Turn(hand, R_WGRASP)
     above = CLOTH_APPROACH_ABOVE + style.lift_extra
-    plan.Move(3.0, **{hand: At(-0.03, style.path_offset, above)})
+    ex, ey = approach_error
+    plan.Move(3.0, **{hand: At(-0.03 + ex, style.path_offset + ey, above)})
     plan.Servo(hand, gain=2.0)
     plan.Move(1.5, **{hand: At(0.0, 0.0, above)})
     plan.Move(1.5, **{hand: At(0.0, 0.0, CLOTH_GRASP_ABOVE - 0.5 * style.depth_extra)})
@@ -336,13 +345,42 @@ def ClothDemonstration(layout: TaskLayout, style: DemonstratorStyle) -> Scripted
 DEMONSTRATIONS = {"trash_can": TrashCanDemonstration, "box_lift": BoxLiftDemonstration, "cloth": ClothDemonstration}
 
 
-def MakeDemonstrator(task: str, layout: TaskLayout, seed: int) -> tuple[ScriptedOperator, dict]:
+# The tasks whose demonstrator takes an approach error (MakeDemonstrator).
+APPROACH_ERROR_TASKS = ("cloth",)
+
+
+def MakeDemonstrator(
+    task: str, layout: TaskLayout, seed: int, approach_error_m: float = 0.0
+) -> tuple[ScriptedOperator, dict]:
     """The scripted operator of ``task`` for this layout, in the style drawn from ``seed``;
-    returns it with its style (a dict, for the episode metadata)."""
+    returns it with its style (a dict, for the episode metadata).
+
+    ``approach_error_m`` > 0 (cloth only): the first reach misses by an error drawn
+    uniformly in [-approach_error_m, approach_error_m] per horizontal axis from ``seed``
+    (its own stream: the style stays the seed's), recorded in the style dict as
+    ``approach_error`` (ClothDemonstration)."""
     if task not in DEMONSTRATIONS:
         raise ValueError(f"no scripted demonstrator for task '{task}' (have: {sorted(DEMONSTRATIONS)})")
+    if not (np.isfinite(approach_error_m) and 0.0 <= approach_error_m <= MAX_APPROACH_ERROR_M):
+        raise ValueError(f"approach_error_m must lie in [0, {MAX_APPROACH_ERROR_M}] m, got {approach_error_m}")
     style = StyleOf(seed)
-    return DEMONSTRATIONS[task](layout, style), asdict(style)
+    if approach_error_m == 0.0:
+        return DEMONSTRATIONS[task](layout, style), asdict(style)
+    if task not in APPROACH_ERROR_TASKS:
+        raise ValueError(f"approach_error_m is implemented for {', '.join(APPROACH_ERROR_TASKS)} only, not '{task}'")
+    error = ApproachErrorOf(seed, approach_error_m)
+    return DEMONSTRATIONS[task](layout, style, approach_error=error), asdict(style) | {"approach_error": list(error)}
+
+
+# The largest approach error a demonstrator accepts (m): beyond it the correcting move
+# (1.5 s x slowness) would be a second reach, not a correction.
+MAX_APPROACH_ERROR_M = 0.08
+
+
+def ApproachErrorOf(seed: int, approach_error_m: float) -> tuple[float, float]:
+    """The (x, y) approach error (m) of ``seed``: uniform in +-approach_error_m per axis."""
+    ex, ey = np.random.default_rng([seed, 11]).uniform(-approach_error_m, approach_error_m, 2)
+    return float(ex), float(ey)
 
 
 def StyleOf(seed: int) -> DemonstratorStyle:

@@ -66,6 +66,17 @@ def test_malformed_yaml_and_bad_values():
         LoadScenarioFromString("plant: {time_step: 0}", source="my.yaml")
 
 
+def test_approach_error_loads_and_is_checked():
+    assert LoadScenarioFromString("name: x").teleop.approach_error_m == 0.0
+    scenario = LoadScenarioFromString("task: cloth\nteleop: {approach_error_m: 0.04}")
+    assert scenario.teleop.approach_error_m == 0.04
+    for bad in ("-0.01", "0.5", ".nan"):
+        with pytest.raises(ScenarioError, match=r"my.yaml: field 'teleop.approach_error_m': must be within"):
+            LoadScenarioFromString(f"task: cloth\nteleop: {{approach_error_m: {bad}}}", source="my.yaml")
+    with pytest.raises(ScenarioError, match="teleop.approach_error_m': is for the cloth demonstrator only"):
+        LoadScenarioFromString("task: box_lift\nteleop: {approach_error_m: 0.02}", source="my.yaml")
+
+
 def test_unknown_name_lists_builtins(tmp_path):
     with pytest.raises(ScenarioError, match="unknown scenario 'nope'.*stand"):
         LoadScenario("nope")
