@@ -347,6 +347,9 @@ DEMONSTRATIONS = {"trash_can": TrashCanDemonstration, "box_lift": BoxLiftDemonst
 
 # The tasks whose demonstrator takes an approach error (MakeDemonstrator).
 APPROACH_ERROR_TASKS = ("cloth",)
+# The largest approach error a demonstrator accepts (m): beyond it the correcting move
+# (1.5 s x slowness) would be a second reach, not a correction.
+MAX_APPROACH_ERROR_M = 0.08
 
 
 def MakeDemonstrator(
@@ -370,11 +373,6 @@ def MakeDemonstrator(
         raise ValueError(f"approach_error_m is implemented for {', '.join(APPROACH_ERROR_TASKS)} only, not '{task}'")
     error = ApproachErrorOf(seed, approach_error_m)
     return DEMONSTRATIONS[task](layout, style, approach_error=error), asdict(style) | {"approach_error": list(error)}
-
-
-# The largest approach error a demonstrator accepts (m): beyond it the correcting move
-# (1.5 s x slowness) would be a second reach, not a correction.
-MAX_APPROACH_ERROR_M = 0.08
 
 
 def ApproachErrorOf(seed: int, approach_error_m: float) -> tuple[float, float]:

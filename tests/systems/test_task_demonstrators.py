@@ -54,7 +54,7 @@ def test_approach_error_misplaces_the_first_reach_only_and_is_recorded():
 def test_approach_error_draws_stay_in_range_and_differ_between_seeds():
     errors = np.array([ApproachErrorOf(seed, 0.03) for seed in range(200)])
     assert np.all(np.abs(errors) <= 0.03)
-    # Uniform per axis: both signs, most of the range, no correlation with the seed order.
+    # Uniform per axis: both signs and most of the range on each; a different draw per seed.
     assert errors.min(axis=0).max() < -0.025 and errors.max(axis=0).min() > 0.025
     assert len({tuple(e) for e in errors}) == 200
 
