@@ -678,6 +678,12 @@ def probe(
     aim: bool = typer.Option(
         False, "--aim", help="instead: does the network's free-run reach follow the object's place (x, y)"
     ),
+    readout: bool = typer.Option(
+        False,
+        "--readout",
+        help="instead: the place the layout-supervised latent numbers read on --data's episodes (any outcome, "
+        "e.g. a policy's runs), error per frame",
+    ),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object with the results"),
 ):
     """How well the run's 12-number image latent carries the object's pose (x, y, yaw):
@@ -686,19 +692,23 @@ def probe(
     demonstrations, the observations frozen, does the policy start the next motion
     (learning/stall_probe.py). With --aim: generated from the demonstrations' own
     observations, does the networks' reach follow where the object is (slope 1) or go to
-    the same place whatever the layout (slope 0) (learning/aim_probe.py)."""
+    the same place whatever the layout (slope 0) (learning/aim_probe.py). With --readout: the
+    place the two layout-supervised numbers read at frames 20-70 of any episodes against
+    their seeds' layouts (learning/probe.py ReadLayout)."""
     from wbil.learning.aim_probe import ProbeAim
     from wbil.learning.checkpoint import CheckpointError
     from wbil.learning.episodes import EpisodeError
-    from wbil.learning.probe import ProbeLatent
+    from wbil.learning.probe import ProbeLatent, ReadLayout
     from wbil.learning.stall_probe import ProbeRunStalls
 
     if episodes is not None and episodes < 1:
         _Fail(f"--episodes {episodes} must be at least 1")
-    if stalls and aim:
-        _Fail("--stalls and --aim are two probes: give one")
+    if stalls + aim + readout > 1:
+        _Fail("--stalls, --aim and --readout are different probes: give one")
     try:
-        if stalls:
+        if readout:
+            result = ReadLayout(policy, data)
+        elif stalls:
             result = ProbeRunStalls(policy, data, episodes)
         elif aim:
             result = ProbeAim(policy, data)
@@ -708,6 +718,14 @@ def probe(
         _Fail(str(e))
     if as_json:
         _PrintResult(result, True)
+        return
+    if readout:
+        typer.echo(f"{result['num_episodes']} episodes; the run's layout spread (std) {result['spread_cm']} cm")
+        for row in result["frames"]:
+            typer.echo(
+                f"  frame {row['frame']} ({row['episodes']} episodes): read - true (x, y) rms {row['rms_cm']} cm, "
+                f"mean {row['mean_cm']} cm, std {row['std_cm']} cm"
+            )
         return
     if aim:
         typer.echo(
@@ -741,6 +759,46 @@ def probe(
     for frame in result["frames"]:
         rms, explained = frame["loo_rms"], frame["explained"]
         typer.echo(f"frame at {frame['fraction']:.2f} of each: LOO RMS {rms}, explained {explained}")
+
+
+@app.command()
+def sweep(
+    data: str = typer.Option(..., help="cloth demonstrations (wbil collect --out): the postures to render"),
+    out: str = typer.Option(..., help="folder for the sweep's episodes (for wbil train --autoencoder-data)"),
+    layouts: int = typer.Option(300, help="number of seeded layouts (seeds seed, seed + 1, ...)"),
+    frames: int = typer.Option(20, help="frames rendered per layout"),
+    seed: int = typer.Option(100000, help="the first layout's seed (keep clear of the evaluation seeds)"),
+    posture_noise_deg: float = typer.Option(
+        0.0, help="move the --noise-joints of each posture by up to this many degrees"
+    ),
+    noise_joints: str = typer.Option(
+        "chest_head",
+        help="what the posture noise moves: groups (chest_head, right_arm, left_arm) or joint names, by commas",
+    ),
+    as_json: bool = typer.Option(False, "--json", help="print one JSON object with the summary"),
+):
+    """Render the cloth scene's head-camera image on many seeded layouts with the robot in
+    postures from the demonstrations, the cloth draped, without running the robot
+    (learning/layout_sweep.py): autoencoder-only training frames whose layouts the layout
+    supervision knows from their seeds."""
+    from wbil.learning.episodes import EpisodeError
+    from wbil.learning.layout_sweep import NoiseJoints, SweepLayouts
+
+    try:
+        summary = SweepLayouts(
+            data,
+            out,
+            layouts,
+            frames,
+            seed,
+            posture_noise_deg,
+            progress=not as_json,
+            noise_joints=NoiseJoints(noise_joints),
+        )
+    except (EpisodeError, ScenarioError, ValueError, FileNotFoundError) as e:
+        _Fail(str(e))
+    summary.pop("episodes")
+    _PrintResult(summary, as_json)
 
 
 @app.command()

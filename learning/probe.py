@@ -150,3 +150,58 @@ def ProbeLatent(run_dir: str | os.PathLike, data_dir: str | os.PathLike, fractio
             }
         )
     return result
+
+
+# Frames (10 Hz samples from each episode's first) that ReadLayout reports: the arm down
+# (20), the reach at the approach height (40-60) and the descent (70) of a cloth run.
+READOUT_FRAMES = (20, 40, 50, 60, 70)
+
+
+def ReadLayout(run_dir: str | os.PathLike, data_dir: str | os.PathLike, frames=READOUT_FRAMES) -> dict:
+    """How well a run's layout-supervised latent numbers (TrainConfig.layout_latent_weight)
+    read the object's place on the episodes of ``data_dir``, e.g. a policy's recorded runs
+    on unseen layouts (``wbil eval --record``): at each of ``frames`` the place they read
+    (the run's summary scaling, xy = mean + scale * latent) minus the place of the
+    episode's seed, over every readable episode (any outcome) long enough for the frame.
+    Returns {"num_episodes", "spread_cm" (the run's), "frames": [{"frame", "episodes",
+    "rms_cm", "mean_cm", "std_cm"} (x, y)]}; ValueError for a run without the supervision."""
+    import json
+    from pathlib import Path
+
+    from wbil.learning.checkpoint import LoadRun
+    from wbil.learning.episodes import ListEpisodes, LoadEpisode
+    from wbil.learning.train import LAYOUT_DIMS, EncodeFrames
+
+    summary_path = Path(run_dir) / "train_summary.json"
+    try:
+        layout = json.loads(summary_path.read_text())["autoencoder"].get("layout_latent")
+    except (OSError, ValueError, KeyError) as e:
+        raise ValueError(f"{summary_path}: no training summary to read the layout scaling from ({e})") from None
+    if not layout:
+        raise ValueError(f"run {run_dir} was trained without the layout supervision (--layout-latent): nothing to read")
+    mean, scale = np.array(layout["mean_m"]), np.array(layout["scale_m"])
+    run = LoadRun(run_dir)
+    errors = {frame: [] for frame in frames}
+    paths = ListEpisodes(data_dir, successful_only=False)
+    for path in paths:
+        episode = LoadEpisode(path)
+        true = ObjectPose(episode)[:LAYOUT_DIMS]
+        kept = [frame for frame in frames if frame < len(episode)]
+        if not kept:
+            continue
+        latent = EncodeFrames(run.autoencoder, episode.image[kept])[:, :LAYOUT_DIMS]
+        for frame, value in zip(kept, latent, strict=True):
+            errors[frame].append(100.0 * (mean + scale * value - true))
+    rows = []
+    for frame in frames:
+        e = np.array(errors[frame]).reshape(-1, LAYOUT_DIMS)
+        rows.append(
+            {
+                "frame": frame,
+                "episodes": len(e),
+                "rms_cm": np.sqrt((e**2).mean(axis=0)).round(2).tolist() if len(e) else None,
+                "mean_cm": e.mean(axis=0).round(2).tolist() if len(e) else None,
+                "std_cm": e.std(axis=0).round(2).tolist() if len(e) else None,
+            }
+        )
+    return {"num_episodes": len(paths), "spread_cm": layout.get("spread_cm"), "frames": rows}

@@ -204,9 +204,24 @@ def test_probe_and_train_options_give_clear_errors(tmp_path):
     args = ("--command-hold-joints", "hands", "--command-hold", "1")
     result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), *args)
     assert warning not in result.stderr and "Traceback" not in result.stderr
-    result = _Run("probe", "--policy", missing, "--data", str(tmp_path), "--stalls", "--aim")
-    assert result.returncode == 2, result
-    assert "--stalls and --aim are two probes" in result.stderr and "Traceback" not in result.stderr
+    for probes in (("--stalls", "--aim"), ("--aim", "--readout")):
+        result = _Run("probe", "--policy", missing, "--data", str(tmp_path), *probes)
+        assert result.returncode == 2, result
+        assert "--stalls, --aim and --readout are different probes" in result.stderr
+        assert "Traceback" not in result.stderr
+
+
+def test_sweep_options_give_clear_errors(tmp_path):
+    for args, message in (
+        (("--noise-joints", "right_arm,ELBOW", "--posture-noise-deg", "2"), "noise joint 'ELBOW' is neither a group"),
+        (("--posture-noise-deg", "20"), "posture_noise_deg must be within [0, 10] degrees"),
+        (("--layouts", "0"), "a sweep needs at least one layout"),
+        ((), "no successful demonstrations in"),
+    ):
+        (tmp_path / "empty").mkdir(exist_ok=True)
+        result = _Run("sweep", "--data", str(tmp_path / "empty"), "--out", str(tmp_path / "out"), *args)
+        assert result.returncode == 2, result
+        assert message in result.stderr and "Traceback" not in result.stderr
 
 
 def test_train_with_missing_autoencoder_data_is_a_clear_error(tmp_path):

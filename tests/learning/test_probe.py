@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from wbil.learning.checkpoint import MakeUntrainedRun
 from wbil.learning.episodes import WriteEpisode
-from wbil.learning.probe import LeaveOneOutRms, ObjectPose, ProbeLatent
+from wbil.learning.probe import LeaveOneOutRms, ObjectPose, ProbeLatent, ReadLayout
 from wbil.learning.synthetic import MakeSyntheticEpisode
 
 
@@ -99,3 +99,35 @@ def test_grasp_offsets_are_the_tab_from_the_grasp_point_by_kinematics_from_the_s
     box.metadata.scenario = "box_lift"
     with pytest.raises(ValueError, match="'box_lift' has no cloth with a grasp hand"):
         GraspOffsets(box)
+
+
+def test_read_layout_is_the_supervised_numbers_place_minus_the_seed_place(tmp_path):
+    import json
+
+    from wbil.learning.checkpoint import LoadRun
+    from wbil.learning.train import EncodeFrames
+
+    lengths = {3: 30, 4: 45, 5: 60}
+    for seed, length in lengths.items():
+        episode = MakeSyntheticEpisode(length=length, seed=seed)
+        episode.metadata.scenario = "box_lift"
+        WriteEpisode(tmp_path / "data", episode)
+    run_dir = MakeUntrainedRun(tmp_path / "run", num_demos=2)
+    with pytest.raises(ValueError, match="no training summary"):
+        ReadLayout(run_dir, tmp_path / "data")
+    (run_dir / "train_summary.json").write_text(json.dumps({"autoencoder": {"layout_latent": None}}))
+    with pytest.raises(ValueError, match="without the layout supervision"):
+        ReadLayout(run_dir, tmp_path / "data")
+    scaling = {"mean_m": [0.45, 0.0], "scale_m": [0.04, 0.06], "spread_cm": [2.0, 3.0]}
+    (run_dir / "train_summary.json").write_text(json.dumps({"autoencoder": {"layout_latent": scaling}}))
+    result = ReadLayout(run_dir, tmp_path / "data", frames=(20, 40, 50))
+    assert result["num_episodes"] == 3 and result["spread_cm"] == [2.0, 3.0]
+    # Frame 40 exists in the 45- and 60-frame episodes only, frame 50 in the 60-frame one.
+    assert [row["episodes"] for row in result["frames"]] == [3, 2, 1]
+    run = LoadRun(run_dir)
+    episode = MakeSyntheticEpisode(length=60, seed=5)
+    episode.metadata.scenario = "box_lift"
+    latent = EncodeFrames(run.autoencoder, episode.image[[50]])[0, :2]
+    expected = 100.0 * (np.array(scaling["mean_m"]) + np.array(scaling["scale_m"]) * latent - ObjectPose(episode)[:2])
+    np.testing.assert_allclose(result["frames"][2]["mean_cm"], expected, atol=0.006)
+    np.testing.assert_allclose(result["frames"][2]["rms_cm"], np.abs(expected), atol=0.006)
