@@ -25,8 +25,10 @@ without running the robot:
   --autoencoder-data``: the autoencoder trains on them, the PB-LSTM never does.
 
 Rendered with the station's own camera and scene copy, a sweep frame of a
-demonstration's own layout and posture matches the recorded image to a mean absolute
-difference of 1-5 (of 255) per channel (tests/learning/test_layout_sweep.py).
+demonstration's own layout and posture matched the recorded image to a mean absolute
+difference of 1.2-4.6 (of 255) per channel (docs/learning.md, "The layout readout on
+unseen layouts"). Measured there too: as autoencoder data for the cloth's recipe, a
+sweep did not make a better policy.
 
     wbil sweep --data DIR --out DIR2 [--layouts 300] [--frames 20] [--seed 100000]
                [--posture-noise-deg D --noise-joints right_arm] [--json]
@@ -178,7 +180,7 @@ class _SweepScene:
         from wbil.diagrams.station import MakeStation
         from wbil.models.jaxon import END_EFFECTOR_FRAMES
 
-        cloth, options = _ClothObject(scenario)
+        _, options = _ClothObject(scenario)
         self.station, self.info = MakeStation(scenario, seed=seed)
         self.context = self.station.CreateDefaultContext()
         plant = self.info.plant

@@ -45,6 +45,8 @@ teleop: {autonomy_duration_s: 27.0}
 # (layout_latent_target: place_and_grasp_offset) did 16, 16, 9 / 20 ("The cloth's tab
 # seen from the hand"). The autoencoder also trained on a policy's own runs
 # (wbil train --autoencoder-data) did 9 / 20 with a fall on seed 1 ("The cloth's place seen
-# on the policy's own runs"). The onset weight (onset_weight: 5, every stop's onset)
+# on the policy's own runs"); on 300 more layouts rendered by wbil sweep (right arm moved
+# by up to 6 deg), 17 and 12 / 20 on seeds 0 and 1 ("The layout readout on unseen
+# layouts"). The onset weight (onset_weight: 5, every stop's onset)
 # removed the stall on seed 2 and put the close on a clock: 9 / 20 ("The onset weight").
 training: {command_hold: 1.0, command_hold_joints: hands, layout_latent_weight: 0.05}
