@@ -862,6 +862,31 @@ def AddClothTask(
     return task
 
 
+def MakeClothSceneAlone(
+    time_step: float = 0.001,
+    cloth: str = "plates",
+    grid: int = 6,
+    X_WTable: RigidTransform | None = None,
+):
+    """The cloth scene alone (a floor half-space, the table, the cube and the cloth of
+    AddClothTask at ``X_WTable``) on a SAP plant: returns (diagram, plant, task), the
+    plant finalized."""
+    from pydrake.geometry import HalfSpace
+    from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
+    from pydrake.systems.framework import DiagramBuilder
+
+    builder = DiagramBuilder()
+    plant, _ = AddMultibodyPlant(
+        MultibodyPlantConfig(time_step=time_step, discrete_contact_approximation="sap"), builder
+    )
+    ground = ProximityProperties()
+    AddContactMaterial(dissipation=10.0, point_stiffness=1.0e5, friction=CoulombFriction(1.0, 1.0), properties=ground)
+    plant.RegisterCollisionGeometry(plant.world_body(), RigidTransform(), HalfSpace(), "ground", ground)
+    task = AddClothTask(plant, X_WTable, cloth=cloth, grid=grid)
+    plant.Finalize()
+    return builder.Build(), plant, task
+
+
 def MeasureClothScene(
     cloth: str = "plates",
     time_step: float = 0.001,
@@ -880,22 +905,10 @@ def MeasureClothScene(
     """
     import time
 
-    from pydrake.geometry import HalfSpace
-    from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
     from pydrake.systems.analysis import Simulator
-    from pydrake.systems.framework import DiagramBuilder
 
-    builder = DiagramBuilder()
-    plant, _ = AddMultibodyPlant(
-        MultibodyPlantConfig(time_step=time_step, discrete_contact_approximation="sap"), builder
-    )
-    ground = ProximityProperties()
-    AddContactMaterial(dissipation=10.0, point_stiffness=1.0e5, friction=CoulombFriction(1.0, 1.0), properties=ground)
-    plant.RegisterCollisionGeometry(plant.world_body(), RigidTransform(), HalfSpace(), "ground", ground)
     t_build = time.perf_counter()
-    task = AddClothTask(plant, cloth=cloth, grid=grid)
-    plant.Finalize()
-    diagram = builder.Build()
+    diagram, plant, task = MakeClothSceneAlone(time_step, cloth, grid)
     simulator = Simulator(diagram)
     simulator.Initialize()
     build_s = time.perf_counter() - t_build

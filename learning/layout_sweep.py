@@ -99,36 +99,26 @@ class _Posture:
 
 
 def _ClothObject(scenario):
-    cloths = [o for o in scenario.objects if o.kind == "cloth"]
-    if not cloths or scenario.objects[0].kind != "cloth":
+    cloth = scenario.objects[0] if scenario.objects else None
+    if cloth is None or cloth.kind != "cloth":
         raise ValueError(f"scenario {scenario.name!r}: a layout sweep is for the cloth scene (first object a cloth)")
-    options = dict(cloths[0].options)
+    options = dict(cloth.options)
     if options.get("cloth", "plates") != "plates":
         raise ValueError(f"scenario {scenario.name!r}: a layout sweep needs the plate cloth (FEM is not drawn)")
-    return cloths[0], options
+    return cloth, options
 
 
 def DrapedCloth(scenario) -> dict:
     """{body name: X_TableBody} of the cube and every cloth body after the cloth has draped
     alone for DRAPE_S on a table at the origin (the scenario's plant step and cloth grid)."""
-    from pydrake.geometry import AddContactMaterial, HalfSpace, ProximityProperties
     from pydrake.math import RigidTransform
-    from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, MultibodyPlantConfig
     from pydrake.systems.analysis import Simulator
-    from pydrake.systems.framework import DiagramBuilder
-    from wbil.diagrams.task_objects import AddClothTask
+    from wbil.diagrams.task_objects import MakeClothSceneAlone
 
     _, options = _ClothObject(scenario)
-    builder = DiagramBuilder()
-    plant, _ = AddMultibodyPlant(
-        MultibodyPlantConfig(time_step=scenario.plant.time_step, discrete_contact_approximation="sap"), builder
+    diagram, plant, task = MakeClothSceneAlone(
+        scenario.plant.time_step, grid=int(options.get("grid", 6)), X_WTable=RigidTransform()
     )
-    ground = ProximityProperties()
-    AddContactMaterial(dissipation=10.0, point_stiffness=1.0e5, friction=CoulombFriction(1.0, 1.0), properties=ground)
-    plant.RegisterCollisionGeometry(plant.world_body(), RigidTransform(), HalfSpace(), "ground", ground)
-    task = AddClothTask(plant, RigidTransform(), grid=int(options.get("grid", 6)))
-    plant.Finalize()
-    diagram = builder.Build()
     simulator = Simulator(diagram)
     simulator.AdvanceTo(DRAPE_S)
     context = plant.GetMyContextFromRoot(simulator.get_context())
@@ -175,9 +165,9 @@ class _SweepScene:
     """One layout's station, posed and rendered."""
 
     def __init__(self, scenario, seed: int, drape: dict):
-        from pydrake.math import RigidTransform
-        from wbil.diagrams.grasp import GRASP_POINT, TAB_AT_REST
+        from wbil.diagrams.grasp import GRASP_POINT
         from wbil.diagrams.station import MakeStation
+        from wbil.diagrams.teleop import TaskLayoutOf
         from wbil.models.jaxon import END_EFFECTOR_FRAMES
 
         _, options = _ClothObject(scenario)
@@ -189,9 +179,10 @@ class _SweepScene:
         X_WTable = self.info.objects[0].X_WObject
         for body in _SceneBodies(task):
             plant.SetFreeBodyPose(self.plant_context, body, X_WTable @ drape[body.name()])
-        self.tab = (X_WTable @ RigidTransform(TAB_AT_REST)).translation()
+        layout = TaskLayoutOf(self.info)  # the robot's start and the tab at rest on this layout
+        self.tab = layout.objects["cloth_grasp_tab"].translation()
+        self.X_WFoot0 = layout.X_WEndEffector["left_foot"]
         self.foot = plant.GetFrameByName(END_EFFECTOR_FRAMES["left_foot"], self.info.robot)
-        self.X_WFoot0 = self.foot.CalcPoseInWorld(self.plant_context)
         hand = options.get("grasp_hand", "right")
         self.hand = plant.GetFrameByName(END_EFFECTOR_FRAMES[f"{hand}_hand"], self.info.robot)
         self.grasp_point = GRASP_POINT
@@ -227,13 +218,14 @@ def SweepLayouts(
 ) -> dict:
     """Writes ``layouts`` sweep episodes of ``frames`` frames each into ``out_dir``, from
     the successful demonstrations of ``data_dir`` (one cloth scenario). Each frame's
-    posture has the POSTURE_NOISE_JOINTS moved by a uniform draw within
-    +-``posture_noise_deg`` (0: the demonstration's own). ``drape``: DrapedCloth's result
+    posture has the ``noise_joints`` (NoiseJoints; default the chest and head) moved by
+    a uniform draw within +-``posture_noise_deg`` (0: the demonstration's own). ``drape``: DrapedCloth's result
     to reuse (default: drape the cloth here). Returns a summary: layouts, frames, seeds,
     postures to draw from, seconds."""
     from tqdm import tqdm
     from wbil.diagrams.grasp import CLEAR_DISTANCE
     from wbil.diagrams.scenario import LoadScenario
+    from wbil.models.jaxon import JOINT_NAMES
 
     if not (np.isfinite(posture_noise_deg) and 0.0 <= posture_noise_deg <= 10.0):
         raise ValueError(f"posture_noise_deg must be within [0, 10] degrees, got {posture_noise_deg}")
@@ -257,9 +249,7 @@ def SweepLayouts(
         raise ValueError(f"no frame of the demonstrations in {data_dir} has the hand away from the cloth")
     drape = DrapedCloth(scenario) if drape is None else drape
     rng = np.random.default_rng(seed)
-    from wbil.models.jaxon import JOINT_NAMES
-
-    noisy = np.array([JOINT_NAMES.index(name) for name in noise_joints])
+    noisy = np.array([JOINT_NAMES.index(name) for name in noise_joints], dtype=int)
     out_dir = Path(out_dir)
     written, skipped = [], 0
     for k in tqdm(range(layouts), desc="layout sweep", disable=not progress, unit="layout"):
