@@ -377,6 +377,11 @@ def train(
         help="PB-LSTMs trained from seeds seed, seed + 1, ... whose predictions the policy averages "
         "(default: the scenario's training.ensemble, else the config's)",
     ),
+    select_members: int | None = typer.Option(
+        None,
+        help="keep this many of the ensemble's networks: the subset whose mean aims best in a free run on "
+        "the demonstrations (0: keep all; default: the scenario's training.select_members, else the config's)",
+    ),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object with the summary"),
 ):
     """Train the autoencoder and the PB-LSTM on the successful recorded demonstrations
@@ -442,6 +447,10 @@ def train(
         if ensemble < 1:
             _Fail(f"--ensemble {ensemble} must be at least 1")
         config.ensemble = ensemble
+    if select_members is not None:
+        if select_members < 0:
+            _Fail(f"--select-members {select_members} must be at least 0")
+        config.select_members = select_members
     # The task's training settings (scenario ``training``) where no option set them.
     settings, scenarios = TaskTrainingSettings(data)
     given = {
@@ -453,6 +462,7 @@ def train(
         "onset_stops": onset_stops,
         "onset_joints": onset_joints,
         "ensemble": ensemble,
+        "select_members": select_members,
     }
     for name, value in settings.items():
         if given[name] is None:
@@ -465,6 +475,8 @@ def train(
             "(set --command-hold P)",
             err=True,
         )
+    if config.select_members > config.ensemble:
+        _Fail(f"--select-members {config.select_members} is more than the ensemble's {config.ensemble} networks")
     try:
         summary = Train(data, out, config, progress=not as_json, autoencoder_data=autoencoder_data or None)
     except (EpisodeError, ValueError, FileNotFoundError) as e:
@@ -514,6 +526,7 @@ TRAINING_SETTINGS = (
     "onset_stops",
     "onset_joints",
     "ensemble",
+    "select_members",
 )
 
 

@@ -199,6 +199,9 @@ class TrainingConfig:
     # averages. No scenario sets it: 8 did no better than TrainConfig's 4 on the cloth
     # (docs/learning.md, "An ensemble of 8 on the cloth").
     ensemble: int | None = None
+    # TrainConfig.select_members: keep this many of the ensemble's networks, those whose
+    # mean aims best in a free run on the demonstrations (learning/member_selection.py).
+    select_members: int | None = None
 
 
 @dataclass
@@ -348,11 +351,20 @@ def _Validate(scenario: Scenario, source: str):
     hold = scenario.training.command_hold
     if hold is not None and not 0.0 <= hold <= 1.0:
         fail("training.command_hold", "must be within [0, 1]")
-    from wbil.learning.config import COMMAND_HOLD_JOINTS, LAYOUT_LATENT_TARGETS, ONSET_JOINTS, ONSET_STOPS
+    from wbil.learning.config import (
+        COMMAND_HOLD_JOINTS,
+        LAYOUT_LATENT_TARGETS,
+        ONSET_JOINTS,
+        ONSET_STOPS,
+        TrainConfig,
+    )
 
     training = scenario.training
     if training.ensemble is not None and training.ensemble < 1:
         fail("training.ensemble", "must be a whole number of networks >= 1")
+    networks = training.ensemble if training.ensemble is not None else TrainConfig().ensemble
+    if training.select_members is not None and not 0 <= training.select_members <= networks:
+        fail("training.select_members", f"must be within [0, {networks}] (the ensemble's networks)")
     for name in ("layout_latent_weight", "onset_weight"):
         weight = getattr(training, name)
         if weight is not None and not (weight >= 0.0 and math.isfinite(weight)):

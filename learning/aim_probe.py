@@ -132,16 +132,24 @@ def ReferenceStep(episode, fraction: float = AIM_FRACTION) -> int:
 
 def ProbeAim(run_dir: str | os.PathLike, data_dir: str | os.PathLike, fraction: float = AIM_FRACTION) -> dict:
     """The aim probe of run ``run_dir``'s policy on the training demonstrations of
-    ``data_dir``: {"num_episodes", "networks", "reference", "x": {...}, "y": {...}} with
-    slope, rms_cm, map_loo_rms_cm and truth_std_cm per axis (module doc)."""
+    ``data_dir``: {"num_episodes", "networks", "reference", "hands", "x": {...}, "y": {...}}
+    with slope, rms_cm, map_loo_rms_cm and truth_std_cm per axis (module doc)."""
     from wbil.learning.config import TrainConfig
     from wbil.learning.policy import LoadPolicy
-    from wbil.learning.stall_probe import _Replay
     from wbil.learning.train import LoadTrainingEpisodes
-    from wbil.models.jaxon import JOINT_NAMES
 
     policy = LoadPolicy(run_dir)
     episodes, _ = LoadTrainingEpisodes(data_dir, TrainConfig())  # trimmed as trained
+    return AimOfPolicy(policy, episodes, fraction)
+
+
+def AimOfPolicy(policy, episodes, fraction: float = AIM_FRACTION, hands: bool = True) -> dict:
+    """ProbeAim's result for ``policy`` (a learning.policy.Policy) on ``episodes`` (the
+    demonstrations, trimmed as trained); ``hands`` False leaves out the hands' offsets
+    (``hands`` None), which need the robot's kinematics."""
+    from wbil.learning.stall_probe import _Replay
+    from wbil.models.jaxon import JOINT_NAMES
+
     demo, network, truth, grasp = [], [], [], 0
     for episode in episodes:
         step = ReferenceStep(episode, fraction)
@@ -151,13 +159,14 @@ def ProbeAim(run_dir: str | os.PathLike, data_dir: str | os.PathLike, fraction: 
         demo.append(episode.q_command[step])
         truth.append(ObjectPose(episode)[:2])
     aim = AimAtLayout(np.array(demo), np.array(network), np.array(truth))
+    whole_body = np.shape(demo)[1] == len(JOINT_NAMES)
     result = {
         "num_episodes": len(episodes),
         "networks": policy.ensemble_size,
         "reference": "first grasp event" if grasp == len(episodes) else f"{fraction} of each demonstration",
         # The commanded hands' place, network minus demonstration (HandOffsets); None for a
         # command that is not the whole body's.
-        "hands": HandOffsets(np.array(demo), np.array(network)) if np.shape(demo)[1] == len(JOINT_NAMES) else None,
+        "hands": HandOffsets(np.array(demo), np.array(network)) if hands and whole_body else None,
     }
     for c, axis in enumerate("xy"):
         result[axis] = {
@@ -167,3 +176,9 @@ def ProbeAim(run_dir: str | os.PathLike, data_dir: str | os.PathLike, fraction: 
             "truth_std_cm": round(100.0 * float(aim["truth_std"][c]), 3),
         }
     return result
+
+
+def AimErrorCm(result: dict) -> float:
+    """One number for an aim probe's result: the aim error's length over x and y,
+    sqrt(rms_x^2 + rms_y^2) (cm)."""
+    return float(np.hypot(result["x"]["rms_cm"], result["y"]["rms_cm"]))

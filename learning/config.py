@@ -124,6 +124,12 @@ class TrainConfig:
     # train at once, each in a process of its own; each gets the PB-LSTM's share of the
     # budget divided by the rounds that takes (4 members on 2 cores: 2 rounds).
     ensemble: int = 4
+    # Keep the best select_members of the ensemble's networks (0: keep them all): the
+    # subset whose mean, run free on the training demonstrations, aims best at the layout
+    # (learning/member_selection.py). Scoring the subsets takes time after the training:
+    # selection_reserve_s of the budget is kept back for it.
+    select_members: int = 0
+    selection_reserve_s: float = 90.0
     # Demonstrations per minibatch.
     batch: int = 16
     # Truncated BPTT window (steps); the LSTM state is carried (detached) across windows.

@@ -16,6 +16,8 @@ Learning"):
    p_k, initialized to 0 and learned with the weights. With ``config.ensemble`` > 1
    several PB-LSTMs learn the same sequences from different seeds, in parallel
    processes (TrainEnsemble, learning/train_member.py); the policy averages them.
+   With ``config.select_members`` the run keeps the subset of them whose mean aims best
+   in a free run on the demonstrations (learning/member_selection.py).
 
 The run folder gets ``autoencoder.pt``, ``pblstm.pt``, ``train_summary.json`` and
 the figures ``loss_curves.png``, ``reconstructions.png``, ``open_loop.png`` and
@@ -923,6 +925,11 @@ def Train(
     CommandHoldDims(config.command_hold_joints, len(JOINT_NAMES))  # a bad name fails before the work
     OnsetWeights([], config.onset_weight, config.onset_steps, stops=config.onset_stops)  # and a bad onset setting
     OnsetDims(config.onset_joints, len(JOINT_NAMES))
+    if not 0 <= config.select_members <= max(1, config.ensemble):
+        raise ValueError(
+            f"select_members {config.select_members} must be within [0, {max(1, config.ensemble)}] "
+            "(0 keeps every network of the ensemble)"
+        )
     supervised_dims = LayoutTargetDims(config.layout_latent_target)
     if supervised_dims > config.autoencoder.latent_dim:
         raise ValueError(
@@ -1037,24 +1044,38 @@ def _Train(
     )
     timings["encode_s"] = time.monotonic() - t
 
-    lstm_budget = max(1.0, budget_end - config.reserve_s - time.monotonic())
+    selecting = 0 < config.select_members < max(1, config.ensemble)
+    reserve = config.reserve_s + (config.selection_reserve_s if selecting else 0.0)
+    lstm_budget = max(1.0, budget_end - reserve - time.monotonic())
     torch.set_num_threads(config.pblstm_threads)
     t = time.monotonic()
     members = TrainEnsemble(sequences, config, lstm_budget, progress)
-    (pblstm, lstm_history), extra = members[0], [model for model, _ in members[1:]]
     timings["pblstm_s"] = time.monotonic() - t
 
     run = Run(
         autoencoder=autoencoder,
-        pblstm=pblstm,
+        pblstm=members[0][0],
         state_normalizer=state_normalizer,
         command_normalizer=command_normalizer,
         force_scale=config.force_scale,
         torque_scale=config.torque_scale,
         demos=names,
         styles=[e.metadata.style for e in episodes],
-        extra_pblstms=extra,
+        extra_pblstms=[model for model, _ in members[1:]],
     )
+    selection = None
+    if selecting:
+        # Keep the networks whose mean aims best in a free run on the demonstrations.
+        from wbil.learning.member_selection import RunWithMembers, SelectMembers
+
+        t = time.monotonic()
+        selection = SelectMembers(run, episodes, config.select_members)
+        selection["trained"] = len(members)
+        selection["kept_seeds"] = [config.seed + k for k in selection["kept"]]
+        run = RunWithMembers(run, selection["kept"])
+        members = [members[k] for k in selection["kept"]]
+        timings["selection_s"] = time.monotonic() - t
+    pblstm, lstm_history = members[0]
     SaveRun(out_dir, run)
 
     t = time.monotonic()
@@ -1109,6 +1130,9 @@ def _Train(
             "member_epochs": [h["epochs"] for _, h in members],
             "member_seconds": [h["seconds"] for _, h in members],
             "member_teacher_forced_mse": member_mse,
+            # TrainConfig.select_members: the networks kept of those trained (their indices
+            # and seeds), and every subset's free-run aim error (None: all kept).
+            "member_selection": selection,
         },
         "pb": {name: pb[k].tolist() for k, name in enumerate(names)},
         "styles": {name: e.metadata.style for name, e in zip(names, episodes, strict=True)},

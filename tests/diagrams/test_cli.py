@@ -181,6 +181,13 @@ def test_probe_and_train_options_give_clear_errors(tmp_path):
     result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--ensemble", "0")
     assert result.returncode == 2, result
     assert "--ensemble 0 must be at least 1" in result.stderr and "Traceback" not in result.stderr
+    result = _Run(
+        "train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--ensemble", "3", "--select-members", "4"
+    )
+    assert result.returncode == 2, result
+    assert "--select-members 4 is more than the ensemble's 3 networks" in result.stderr
+    result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--select-members", "-1")
+    assert result.returncode == 2 and "--select-members -1 must be at least 0" in result.stderr, result
     for option, value, message in (
         ("--command-hold", "1.5", "--command-hold 1.5 is not within [0, 1]"),
         ("--free-run", "-0.1", "--free-run -0.1 is not within [0, 1]"),
@@ -288,9 +295,9 @@ def test_train_takes_the_tasks_training_settings_from_the_demonstrations_scenari
     )
     # And the ensemble's size.
     ensemble = tmp_path / "ensemble.scenario.yaml"
-    ensemble.write_text("name: ensemble\ntraining: {command_hold: 0.5, ensemble: 8}\n")
+    ensemble.write_text("name: ensemble\ntraining: {command_hold: 0.5, ensemble: 8, select_members: 4}\n")
     assert TaskTrainingSettings([Data("ensemble", [str(ensemble)])]) == (
-        {"command_hold": 0.5, "ensemble": 8},
+        {"command_hold": 0.5, "ensemble": 8, "select_members": 4},
         [str(ensemble)],
     )
 

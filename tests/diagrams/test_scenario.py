@@ -131,6 +131,14 @@ def test_controller_opg_settings_are_checked():
     for bad in ("0", "-2", "2.5"):
         with pytest.raises(ScenarioError, match=r"ensemble"):
             LoadScenarioFromString(f"training: {{ensemble: {bad}}}")
+    assert LoadScenarioFromString("training: {ensemble: 6, select_members: 4}").training.select_members == 4
+    for bad in (
+        "training: {select_members: 5}",
+        "training: {ensemble: 6, select_members: 7}",
+        "training: {select_members: -1}",
+    ):
+        with pytest.raises(ScenarioError, match=r"training\.select_members.*within \[0, [46]\]"):
+            LoadScenarioFromString(bad)
     with pytest.raises(ScenarioError, match=r"controller\.opg_joint_limits\.KNEE': unknown joint"):
         LoadScenarioFromString("controller: {opg_joint_limits: {KNEE: [0.25, 1.0]}}")
     with pytest.raises(ScenarioError, match=r"controller\.opg_joint_limits\.RLEG_JOINT3"):
