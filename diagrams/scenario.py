@@ -201,6 +201,8 @@ class TrainingConfig:
     ensemble: int | None = None
     # TrainConfig.select_members: keep this many of the ensemble's networks, those whose
     # mean aims best in a free run on the demonstrations (learning/member_selection.py).
+    # No scenario sets it: 4 of 6 did 52 / 60 on the cloth against the 4's 53 / 60
+    # (docs/learning.md, "Keeping the networks that aim").
     select_members: int | None = None
 
 
