@@ -448,8 +448,6 @@ def train(
             _Fail(f"--ensemble {ensemble} must be at least 1")
         config.ensemble = ensemble
     if select_members is not None:
-        if select_members < 0:
-            _Fail(f"--select-members {select_members} must be at least 0")
         config.select_members = select_members
     # The task's training settings (scenario ``training``) where no option set them.
     settings, scenarios = TaskTrainingSettings(data)
@@ -475,8 +473,6 @@ def train(
             "(set --command-hold P)",
             err=True,
         )
-    if config.select_members > config.ensemble:
-        _Fail(f"--select-members {config.select_members} is more than the ensemble's {config.ensemble} networks")
     try:
         summary = Train(data, out, config, progress=not as_json, autoencoder_data=autoencoder_data or None)
     except (EpisodeError, ValueError, FileNotFoundError) as e:

@@ -3,7 +3,7 @@
 A PB-LSTM's teacher-forced loss says little about its closed loop; what a run does
 depends on how the networks' mean behaves when it is fed its own commands. On the
 cloth one network of four can spoil the ensemble's reach: training seed 0's four aim
-17 cm off in the free run and did 14 / 20 in closed loop, while the three without its
+18 cm off in the free run and did 14 / 20 in closed loop, while the three without its
 fourth aim 2.4 cm off (docs/learning.md, "Keeping the networks that aim"). So
 ``SelectMembers`` scores every subset of ``keep`` of the trained networks by the aim
 probe's free run on the training demonstrations (learning/aim_probe.py
@@ -22,10 +22,11 @@ import itertools
 import math
 import time
 
+from wbil.learning.aim_probe import AIM_FRACTION, AimErrorCm, AimOfPolicy
 from wbil.learning.checkpoint import Run
 
 # The most subsets SelectMembers scores (each takes a free run over the demonstrations:
-# 4-5 s for 34 cloth demonstrations on this machine); C(8, 4) = 70, C(6, 4) = 15.
+# 3-7 s for 34 cloth demonstrations on this machine); C(8, 4) = 70, C(6, 4) = 15.
 MAX_SUBSETS = 70
 
 
@@ -38,14 +39,13 @@ def RunWithMembers(run: Run, members: list[int]) -> Run:
     return dataclasses.replace(run, pblstm=networks[members[0]], extra_pblstms=[networks[k] for k in members[1:]])
 
 
-def SelectMembers(run: Run, episodes, keep: int, fraction: float | None = None) -> dict:
+def SelectMembers(run: Run, episodes, keep: int, fraction: float = AIM_FRACTION) -> dict:
     """Scores every subset of ``keep`` of ``run``'s networks by the aim probe on ``episodes``
     (the training demonstrations, trimmed as trained) and returns {"kept": the best subset's
     indices, "aim_error_cm": its score, "all_aim_error_cm": the score of all the networks,
     "subsets": [{"members", "aim_error_cm", "rms_cm": [x, y]}, ...] best first,
     "seconds"}. ValueError for a ``keep`` outside [1, networks] or more than MAX_SUBSETS
     subsets to score."""
-    from wbil.learning.aim_probe import AIM_FRACTION, AimErrorCm, AimOfPolicy
     from wbil.learning.policy import Policy, PolicyConfig
 
     start = time.monotonic()
@@ -57,7 +57,6 @@ def SelectMembers(run: Run, episodes, keep: int, fraction: float | None = None) 
             f"keeping {keep} of {count} networks means scoring {math.comb(count, keep)} subsets, "
             f"more than {MAX_SUBSETS}; train fewer networks"
         )
-    fraction = AIM_FRACTION if fraction is None else fraction
 
     def Score(members) -> tuple[float, list[float]]:
         policy = Policy(RunWithMembers(run, list(members)), PolicyConfig())

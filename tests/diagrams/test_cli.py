@@ -185,9 +185,9 @@ def test_probe_and_train_options_give_clear_errors(tmp_path):
         "train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--ensemble", "3", "--select-members", "4"
     )
     assert result.returncode == 2, result
-    assert "--select-members 4 is more than the ensemble's 3 networks" in result.stderr
+    assert "select_members 4 must be within [0, 3]" in result.stderr and "Traceback" not in result.stderr
     result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--select-members", "-1")
-    assert result.returncode == 2 and "--select-members -1 must be at least 0" in result.stderr, result
+    assert result.returncode == 2 and "select_members -1 must be within [0, 4]" in result.stderr, result
     for option, value, message in (
         ("--command-hold", "1.5", "--command-hold 1.5 is not within [0, 1]"),
         ("--free-run", "-0.1", "--free-run -0.1 is not within [0, 1]"),

@@ -28,28 +28,30 @@ def demos(tmp_path_factory):
     return data, episodes
 
 
-SMALL = dict(input_widths=[32] * 4, lstm_hidden=32, output_widths=[32] * 3)
+def _SmallConfig(**overrides) -> TrainConfig:
+    """Three small PB-LSTMs on a one-epoch autoencoder, two processes at a time, no figures."""
+    from wbil.learning.models import PBLSTMConfig
+
+    return TrainConfig(
+        **{
+            "pblstm": PBLSTMConfig(input_widths=[32] * 4, lstm_hidden=32, output_widths=[32] * 3),
+            "autoencoder_epochs": 1,
+            "autoencoder_frames_per_epoch": 0,
+            "ensemble": 3,
+            "num_threads": 2,
+            "figures": False,
+            **overrides,
+        }
+    )
 
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory, demos):
     """A run of three small PB-LSTMs trained on the demonstrations (none dropped)."""
-    from wbil.learning.models import PBLSTMConfig
     from wbil.learning.train import Train
 
     out = tmp_path_factory.mktemp("run")
-    config = TrainConfig(
-        pblstm=PBLSTMConfig(**SMALL),
-        autoencoder_epochs=1,
-        autoencoder_frames_per_epoch=0,
-        epochs=150,
-        batch=6,
-        seq_length=20,
-        ensemble=3,
-        num_threads=2,
-        figures=False,
-    )
-    Train(demos[0], out, config, progress=False)
+    Train(demos[0], out, _SmallConfig(epochs=150, batch=6, seq_length=20), progress=False)
     return out
 
 
@@ -104,23 +106,10 @@ def test_select_members_refuses_what_it_cannot_do(tmp_path, demos, monkeypatch):
 
 
 def test_train_keeps_the_selected_members_and_says_which(tmp_path, demos):
-    from wbil.learning.models import PBLSTMConfig
     from wbil.learning.train import Train
 
     data, _ = demos
-    config = TrainConfig(
-        pblstm=PBLSTMConfig(**SMALL),
-        autoencoder_epochs=1,
-        autoencoder_frames_per_epoch=0,
-        epochs=3,
-        batch=4,
-        seq_length=10,
-        seed=5,
-        ensemble=3,
-        select_members=2,
-        num_threads=2,
-        figures=False,
-    )
+    config = _SmallConfig(epochs=3, batch=4, seq_length=10, seed=5, select_members=2)
     summary = Train(data, tmp_path / "run", config, progress=False)
     selection = summary["pblstm"]["member_selection"]
     assert selection["trained"] == 3 and len(selection["subsets"]) == 3
@@ -130,9 +119,7 @@ def test_train_keeps_the_selected_members_and_says_which(tmp_path, demos):
     run = LoadRun(tmp_path / "run")
     assert 1 + len(run.extra_pblstms) == 2
     # The kept networks are the selection's: its score is the saved run's own free run.
-    from wbil.learning.member_selection import SelectMembers as Score
-
-    again = Score(run, LoadTrainingEpisodes(data, TrainConfig())[0], keep=2)
+    again = SelectMembers(run, LoadTrainingEpisodes(data, TrainConfig())[0], keep=2)
     assert again["aim_error_cm"] == pytest.approx(selection["aim_error_cm"], abs=1e-3)
     assert (
         json.loads((tmp_path / "run" / "train_summary.json").read_text())["pblstm"]["member_selection"]["kept"]
