@@ -240,6 +240,11 @@ def collect(
     episodes: int = typer.Option(..., help="number of demonstrations (seeds seed, seed + 1, ...)"),
     out: str = typer.Option(..., help="episode folder (created if missing)"),
     seed: int = typer.Option(0, help="first seed"),
+    spread: int = typer.Option(
+        0,
+        help="pick the seeds among seed .. seed + SPREAD - 1 whose layouts fill the range, away from each "
+        "other and from the folder's successful episodes (0: consecutive seeds)",
+    ),
     workers: int = typer.Option(1, help="parallel worker processes"),
     ray_address: str | None = typer.Option(None, help="run on a Ray cluster instead (needs the ray extra)"),
     no_video: bool = typer.Option(False, "--no-video", help="skip the MP4 of each episode's camera stream"),
@@ -279,6 +284,7 @@ def collect(
             video=not no_video,
             policy=policy,
             demonstrator=demonstrator,
+            spread=spread,
         )
     except (RuntimeError, ValueError, CheckpointError) as e:
         _Fail(str(e))

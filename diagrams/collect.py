@@ -9,6 +9,13 @@ camera stream. Failed demonstrations are kept and marked (``success`` False);
 training skips them by default.
 
 Seeds run in worker processes (``workers``); each worker builds its own diagram.
+
+Layouts are drawn per seed (diagrams/station.py SampleObjectPoses). By default the
+seeds are consecutive, so the layouts are independent uniform draws, which leave gaps
+and clusters in a few dozen. ``spread`` instead picks the seeds whose layouts fill the
+range: from a pool of candidate seeds, each next seed is the one whose layout lies
+farthest from every layout already chosen or already demonstrated successfully in the
+folder (SpreadSeeds), so a second collection fills the first one's gaps.
 """
 
 from __future__ import annotations
@@ -19,7 +26,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from wbil.diagrams.scenario import LoadScenario
+from wbil.diagrams.scenario import LoadScenario, Scenario
 
 
 def AddEpisodeRecorder(builder, parts, metadata, period: float = 0.1):
@@ -199,6 +206,82 @@ def RunSeeds(function, jobs: list, workers: int = 1, progress: bool = True, ray_
             bar.close()
 
 
+def _ObjectPoses(scenario: Scenario, seed: int) -> np.ndarray:
+    """The seed's object poses as (x, y, z, yaw in degrees) per object."""
+    from wbil.diagrams.station import SampleObjectPoses
+
+    return np.array(
+        [
+            np.append(X.translation(), np.degrees(X.rotation().ToRollPitchYaw().yaw_angle()))
+            for X in SampleObjectPoses(scenario, int(seed))
+        ]
+    )
+
+
+def LayoutCoordinates(scenario: Scenario, layouts) -> np.ndarray:
+    """Layouts as rows of the coordinates ``scenario`` randomizes: each object's x, y, z and
+    yaw with a nonzero range, as the offset from its nominal divided by its range (-1..1
+    spans the scenario's range). ``layouts``: (seed, layout scenario) pairs; a layout
+    scenario must place the same kinds of objects (e.g. the same scene over another range)."""
+    nominal = np.array([list(c.xyz) + [c.yaw_deg] for c in scenario.objects], dtype=float)
+    ranges = np.array([list(c.xyz_range) + [c.yaw_range_deg] for c in scenario.objects], dtype=float)
+    used = ranges > 0.0
+    kinds = [c.kind for c in scenario.objects]
+    rows = []
+    for seed, source in layouts:
+        if [c.kind for c in source.objects] != kinds:
+            raise ValueError(
+                f"layouts of scenario '{source.name}' (objects {[c.kind for c in source.objects]}) "
+                f"cannot be compared with '{scenario.name}' ({kinds})"
+            )
+        rows.append((_ObjectPoses(source, seed) - nominal)[used] / ranges[used])
+    return np.asarray(rows, dtype=float).reshape(len(rows), int(used.sum()))
+
+
+def SpreadSeeds(scenario: Scenario, count: int, pool: range, covered=()) -> list[int]:
+    """``count`` seeds from ``pool`` whose layouts fill the scenario's range: greedy
+    farthest-point selection (each next seed's layout is the one farthest, in
+    range-normalized coordinates, from the ``covered`` layouts, (seed, scenario) pairs,
+    and from those picked; the first, with nothing covered, the one nearest nominal)."""
+    pool = list(pool)
+    if count > len(pool):
+        raise ValueError(f"spread: {count} episodes need a pool of at least {count} seeds, got {len(pool)}")
+    candidates = LayoutCoordinates(scenario, [(seed, scenario) for seed in pool])
+    if candidates.shape[1] == 0:
+        raise ValueError(f"spread: scenario '{scenario.name}' randomizes no object pose")
+    covered = LayoutCoordinates(scenario, covered)
+    if len(covered):
+        nearest = np.min(np.linalg.norm(candidates[:, None] - covered[None], axis=2), axis=1)
+        picked = []
+    else:  # the first pick: the layout nearest nominal
+        first = int(np.argmin(np.linalg.norm(candidates, axis=1)))
+        nearest = np.linalg.norm(candidates - candidates[first], axis=1)
+        picked, nearest[first] = [pool[first]], -np.inf
+    while len(picked) < count:
+        k = int(np.argmax(nearest))
+        picked.append(pool[k])
+        nearest = np.minimum(nearest, np.linalg.norm(candidates - candidates[k], axis=1))
+        nearest[k] = -np.inf
+    return picked
+
+
+def CoveredLayouts(out: Path) -> list[tuple[int, Scenario]]:
+    """The layouts, (seed, scenario) pairs, of the folder's successful episodes."""
+    from wbil.learning.episodes import RebuildIndex
+
+    if not out.is_dir():
+        return []
+    scenarios: dict[str, Scenario] = {}
+    covered = []
+    for e in RebuildIndex(out)["episodes"]:
+        if e.get("success"):
+            name = e.get("scenario") or e["task"]
+            if name not in scenarios:
+                scenarios[name] = LoadScenario(name)
+            covered.append((int(e["seed"]), scenarios[name]))
+    return covered
+
+
 def Collect(
     task: str,
     episodes: int,
@@ -210,18 +293,26 @@ def Collect(
     video: bool = True,
     policy: str | None = None,
     demonstrator: str | None = None,
+    spread: int = 0,
 ) -> dict:
     """Records ``episodes`` scripted demonstrations of ``task`` with seeds ``seed``,
     ``seed + 1``, ... into ``out``; returns a summary. With ``policy`` (a training run)
-    the episodes are corrective: the policy drives, the demonstrator labels (CollectOne)."""
+    the episodes are corrective: the policy drives, the demonstrator labels (CollectOne).
+    With ``spread`` N > 0 the seeds are the ``episodes`` of ``seed`` .. ``seed + N - 1``
+    whose layouts fill the range around the folder's successful ones (SpreadSeeds)."""
+    if spread < 0:
+        raise ValueError(f"spread must be 0 (consecutive seeds) or a pool size, got {spread}")
+    scenario = LoadScenario(task)  # fail early on a bad name
+    seeds = list(range(seed, seed + episodes))
+    if spread:
+        seeds = SpreadSeeds(scenario, episodes, range(seed, seed + spread), CoveredLayouts(Path(out)))
     Path(out).mkdir(parents=True, exist_ok=True)
-    LoadScenario(task)  # fail early on a bad name
     if policy is not None:
         from wbil.learning.checkpoint import LoadRun
 
         LoadRun(Path(policy))  # fail early on a missing or mismatched run
     start = time.perf_counter()
-    jobs = [(task, seed + k, str(out), video, policy, demonstrator) for k in range(episodes)]
+    jobs = [(task, s, str(out), video, policy, demonstrator) for s in seeds]
     runs = sorted(RunSeeds(_Worker, jobs, workers, progress, ray_address), key=lambda r: r["seed"])
     from wbil.learning.episodes import RebuildIndex
 
@@ -230,8 +321,9 @@ def Collect(
         "task": task,
         "out": str(out),
         "policy": policy,
-        "demonstrator": demonstrator or LoadScenario(task).teleop.demonstrator,
+        "demonstrator": demonstrator or scenario.teleop.demonstrator,
         "episodes": episodes,
+        "seeds": seeds,
         "successes": sum(bool(r["success"]) for r in runs),
         "failures": sum(not r["success"] for r in runs),
         "falls": sum(bool(r.get("fell")) for r in runs),
