@@ -37,7 +37,9 @@ teleop: {autonomy_duration_s: 27.0}
 # 34 demonstrations 20, 15 and 14 / 20; on 34 demonstrations with the 2 s hover, "A 2 s
 # hover in the cloth demonstrator": 14, 19 and 20 / 20; 8 networks instead of 4: 18, 15
 # and 19 / 20, "An ensemble of 8 on the cloth"; on 44 demonstrations: 16, 17 and 19 / 20,
-# "The 44 demonstrations over three training seeds").
+# "The 44 demonstrations over three training seeds"; on the 34 and 11 more over a margin
+# 1.3 times the test range (cloth_margin, wbil collect --spread): 19, 18 and 16 / 20,
+# "Demonstrations over a margin around the test range").
 # The hold at the demonstrator's stops (hands_and_stops) removed the stall after the grasp on seeds 1 and 2 but missed the
 # reach on seed 0 ("The cloth's pull"); the hold at the grasp's stop only
 # (hands_and_grasp_stops) did 14, 9, 17 / 20, its pull early on seed 1 ("The cloth's

@@ -16,8 +16,9 @@ objects:
     # 1.3 times the cloth's test layouts (+-2 / +-3 cm), so that the test range's corners lie
     # inside the demonstrations' (collect these with wbil collect --spread beside cloth's own:
     # wbil collect --task cloth_margin --episodes 12 --out DIR --seed 2000 --spread 500 after
-    # the cloth's 35 gave 11 / 12, no fall; with them training seed 0 did 19 / 20 on the test
-    # layouts, docs/learning.md "Demonstrations over a margin around the test range").
+    # the cloth's 35 gave 11 / 12, no fall; with them training seeds 0, 1 and 2 did 19, 18 and
+    # 16 / 20 on the test layouts, 53 / 60, no better than the cloth's recipe on its 34,
+    # docs/learning.md "Demonstrations over a margin around the test range").
     xyz_range: [0.026, 0.039, 0.0]
     # grasp_hand: the hand welded to the grasp tab while it grasps (diagrams/grasp.py).
     options: {cloth: plates, grid: "6", grasp_hand: right}
