@@ -373,6 +373,12 @@ def train(
         "also the tab's offset from the grasp point on each frame); default: the scenario's "
         "training.layout_latent_target, else the config's",
     ),
+    grasp_clock: float | None = typer.Option(
+        None,
+        help="append to s, per hand, the time since its finger command closed, rising from -1 to 1 over "
+        "this many seconds (learning/grasp_clock.py; 0: off, the paper's s; default: the scenario's "
+        "training.grasp_clock_s, else the config's, off)",
+    ),
     corrective_gain: float | None = typer.Option(
         None,
         help="corrective episodes: the share of the gap to the label a target closes per step, "
@@ -428,6 +434,7 @@ def train(
         ("onset-weight", onset_weight, "onset_weight"),
         ("state-loss-weight", state_loss_weight, "state_loss_weight"),
         ("layout-latent", layout_latent, "layout_latent_weight"),
+        ("grasp-clock", grasp_clock, "grasp_clock_s"),
     )
     for option, weight, name in weights:
         if weight is not None:
@@ -467,6 +474,7 @@ def train(
         "onset_joints": onset_joints,
         "ensemble": ensemble,
         "select_members": select_members,
+        "grasp_clock_s": grasp_clock,
     }
     for name, value in settings.items():
         if given[name] is None:
@@ -529,6 +537,7 @@ TRAINING_SETTINGS = (
     "onset_joints",
     "ensemble",
     "select_members",
+    "grasp_clock_s",
 )
 
 

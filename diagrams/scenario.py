@@ -204,6 +204,9 @@ class TrainingConfig:
     # No scenario sets it: 4 of 6 did 52 / 60 on the cloth against the 4's 53 / 60
     # (docs/learning.md, "Keeping the networks that aim").
     select_members: int | None = None
+    # TrainConfig.grasp_clock_s: the horizon (s) of the grasp clock in s, per hand the
+    # time since its finger command closed (learning/grasp_clock.py; 0: off).
+    grasp_clock_s: float | None = None
 
 
 @dataclass
@@ -367,7 +370,7 @@ def _Validate(scenario: Scenario, source: str):
     networks = training.ensemble if training.ensemble is not None else TrainConfig().ensemble
     if training.select_members is not None and not 0 <= training.select_members <= networks:
         fail("training.select_members", f"must be within [0, {networks}] (the ensemble's networks)")
-    for name in ("layout_latent_weight", "onset_weight"):
+    for name in ("layout_latent_weight", "onset_weight", "grasp_clock_s"):
         weight = getattr(training, name)
         if weight is not None and not (weight >= 0.0 and math.isfinite(weight)):
             fail(f"training.{name}", "must be a finite number >= 0")

@@ -7,7 +7,9 @@ normalization statistics, wrench scales, the robot's joint and sensor names and
 the demonstrations each PB row belongs to. An ensemble run (``TrainConfig.ensemble``)
 keeps its first PB-LSTM there as for a single network and the others, which share the
 autoencoder, the statistics and the demonstrations, under ``extra_members`` (config
-and state dict each); a run without that key is a single network.
+and state dict each); a run without that key is a single network. A run whose s
+carries the grasp clock (learning/grasp_clock.py) keeps its setting under
+``grasp_clock``; a run without it (or with None) has the paper's s.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from wbil.learning.config import (
     PBLSTMConfig,
 )
 from wbil.learning.episodes import SENSOR_NAMES
+from wbil.learning.grasp_clock import CLOCK_HANDS, GraspClock
 from wbil.learning.models import PBLSTM, AutoEncoder, CheckLayerStructure, Normalizer
 from wbil.models.jaxon import JOINT_NAMES
 
@@ -51,6 +54,9 @@ class Run:
     # The other PB-LSTMs of an ensemble run (same data and autoencoder, other seeds);
     # the policy averages their predictions with ``pblstm``'s.
     extra_pblstms: list[PBLSTM] = field(default_factory=list)
+    # The grasp clock in s (learning/grasp_clock.py, TrainConfig.grasp_clock_s):
+    # {"thresholds": per hand, "period_s", "horizon_s"}; None: s is latent + wrenches.
+    grasp_clock: dict | None = None
 
 
 def SaveRun(out_dir: str | os.PathLike, run: Run) -> tuple[Path, Path]:
@@ -78,6 +84,7 @@ def SaveRun(out_dir: str | os.PathLike, run: Run) -> tuple[Path, Path]:
         "demos": list(run.demos),
         "styles": [dict(s) for s in run.styles],
         "extra_members": [{"config": asdict(m.config), "state_dict": m.state_dict()} for m in run.extra_pblstms],
+        "grasp_clock": None if run.grasp_clock is None else dict(run.grasp_clock),
     }
     paths = out_dir / AUTOENCODER_FILE, out_dir / PBLSTM_FILE
     for data, path in zip((autoencoder, pblstm), paths, strict=True):
@@ -144,7 +151,13 @@ def LoadRun(run_dir: str | os.PathLike) -> Run:
     except (TypeError, KeyError, RuntimeError, ValueError) as error:
         detail = str(error) if len(str(error)) < 400 else str(error)[:400] + " ..."
         raise CheckpointError(f"{run_dir}: the checkpoints do not fit their models ({detail})") from error
-    state_dim = autoencoder.config.latent_dim + 6 * len(SENSOR_NAMES)
+    grasp_clock = lstm.get("grasp_clock")  # absent in the runs written before the clock
+    if grasp_clock is not None:
+        try:
+            GraspClock(grasp_clock["thresholds"], grasp_clock["period_s"], grasp_clock["horizon_s"])
+        except (TypeError, KeyError, ValueError) as error:
+            raise CheckpointError(f"{path}: a damaged grasp clock setting {grasp_clock!r} ({error})") from error
+    state_dim = autoencoder.config.latent_dim + 6 * len(SENSOR_NAMES) + (len(CLOCK_HANDS) if grasp_clock else 0)
     if pblstm.config.state_dim != state_dim or pblstm.config.command_dim != len(JOINT_NAMES):
         raise CheckpointError(
             f"{path}: PB-LSTM sizes (s {pblstm.config.state_dim}, u {pblstm.config.command_dim}) do not match "
@@ -164,6 +177,7 @@ def LoadRun(run_dir: str | os.PathLike) -> Run:
         demos=list(lstm["demos"]),
         styles=list(lstm["styles"]),
         extra_pblstms=extra,
+        grasp_clock=grasp_clock,
     )
 
 

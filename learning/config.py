@@ -239,6 +239,17 @@ class TrainConfig:
     # head camera that moves with the hands.
     layout_latent_target: str = "place"
 
+    # The grasp clock (learning/grasp_clock.py; 0: off, s is the paper's image latent and
+    # wrenches): with a horizon h > 0 (s), s also gets per hand the time since its finger
+    # command closed, rising from -1 to 1 over h seconds, read from the network's input
+    # command (the recording's in training, the policy's own at run time). After the
+    # cloth's grasp nothing else in the inputs changes, and some networks stall there
+    # (docs/learning.md, "The cloth's pull"). The state hold does not hold it with the
+    # observations; where it holds the finger commands, the clock is theirs (train.ClockHold).
+    # Free-run windows would read the recorded clock beside the network's own commands,
+    # so the two do not combine.
+    grasp_clock_s: float = 0.0
+
     # Normalization: per-dimension std floor (after wrench scaling), for constant dims.
     std_floor: float = 1e-2
     # Wrench scaling before normalization: forces / force_scale (N), torques / torque_scale (N m).

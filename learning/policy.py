@@ -5,7 +5,9 @@ the paper's loop once per control period (10 Hz):
 
 1. encode the head camera image to the 12-d latent z_t with the autoencoder;
 2. s_t = (z_t, scaled wrenches), u_t = the command the policy output last step
-   (q_measured on the first step), both z-scored with the training statistics;
+   (q_measured on the first step), both z-scored with the training statistics; a run
+   trained with the grasp clock (learning/grasp_clock.py) appends to s_t the clock of
+   u_t, stepped as in training;
 3. one PB-LSTM step with the carried LSTM state (h, c) gives
    (\hat s_{t+1}, \hat u_{t+1}) = h(s_t, u_t, p) (for an ensemble run, the mean over
    its networks, each with its own (h, c) and p);
@@ -26,6 +28,7 @@ import torch
 from wbil.learning.checkpoint import LoadRun, Run
 from wbil.learning.config import PolicyConfig
 from wbil.learning.episodes import IMAGE_HEIGHT, IMAGE_WIDTH, SENSOR_NAMES
+from wbil.learning.grasp_clock import GraspClock
 from wbil.learning.models import ImagesToTensor, StackedPBLSTMs, WrenchFeatures
 from wbil.models.jaxon import JOINT_NAMES
 
@@ -102,6 +105,7 @@ class Policy:
         self._state_std = torch.as_tensor(run.state_normalizer.std)
         self._command_mean = torch.as_tensor(run.command_normalizer.mean)
         self._command_std = torch.as_tensor(run.command_normalizer.std)
+        self._clock = None if run.grasp_clock is None else GraspClock(**run.grasp_clock)
         self.Reset()
 
     @property
@@ -154,11 +158,19 @@ class Policy:
         self._predicted_state = None
         self._prediction_error = float("nan")
         self._steps = 0
+        if self._clock is not None:
+            self._clock.Reset()
 
-    def _StateVector(self, image_rgb: np.ndarray, wrenches: np.ndarray) -> torch.Tensor:
+    def _StateVector(self, image_rgb: np.ndarray, wrenches: np.ndarray, command=None) -> torch.Tensor:
+        """The normalized s_t; for a run with the grasp clock, ``command`` (45,) is the input
+        u_t (raw), and the clock steps once with it."""
         latent = self.run.autoencoder.Encode(ImagesToTensor(image_rgb))[0]
-        wrench = torch.as_tensor(WrenchFeatures(wrenches, self.run.force_scale, self.run.torque_scale))
-        return (torch.cat([latent, wrench]) - self._state_mean) / self._state_std
+        parts = [latent, torch.as_tensor(WrenchFeatures(wrenches, self.run.force_scale, self.run.torque_scale))]
+        if self._clock is not None:
+            if command is None:
+                raise ValueError("this run's s has the grasp clock: the state needs the input command")
+            parts.append(torch.as_tensor(self._clock.Step(np.asarray(command))))
+        return (torch.cat(parts) - self._state_mean) / self._state_std
 
     def Step(self, image_rgb: np.ndarray, wrenches: np.ndarray, q_measured: np.ndarray) -> np.ndarray:
         """The next joint command (45, wbil joint order, rad).
@@ -182,9 +194,10 @@ class Policy:
             raise ValueError(f"q_measured must be ({len(JOINT_NAMES)},), got {q_measured.shape}")
         if not (np.all(np.isfinite(wrenches)) and np.all(np.isfinite(q_measured))):
             return np.full(len(JOINT_NAMES), np.nan)
+        clock_before = None if self._clock is None else self._clock.Save()
         with torch.no_grad():
-            state = self._StateVector(image_rgb, wrenches)
             raw_command = self._previous_command if self._previous_command is not None else torch.from_numpy(q_measured)
+            state = self._StateVector(image_rgb, wrenches, raw_command.numpy())
             command = (raw_command - self._command_mean) / self._command_std
         if self._predicted_state is not None:
             self._prediction_error = float(torch.sqrt(torch.mean((state - self._predicted_state) ** 2)))
@@ -198,6 +211,8 @@ class Policy:
             q_next = commands.mean(dim=0) * self._command_std + self._command_mean
         if not bool(torch.all(torch.isfinite(q_next))):
             self._pbs, self._hidden = before
+            if self._clock is not None:
+                self._clock.Restore(clock_before)
             return q_next.double().numpy()
         if online:
             self._window.append((self._hidden, state, command))

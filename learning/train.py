@@ -59,9 +59,49 @@ from wbil.learning.config import (
     TrainConfig,
 )
 from wbil.learning.episodes import SENSOR_NAMES, Episode, EpisodeError, ListEpisodes, LoadEpisode
+from wbil.learning.grasp_clock import ClockSeries, ClockThresholds
 from wbil.learning.models import PBLSTM, AutoEncoder, ImagesToTensor, LayerStructure, Normalizer, WrenchFeatures
 from wbil.learning.stall_probe import STILL_RAD, FindStops
 from wbil.models.jaxon import BODY_JOINT_NAMES, HAND_JOINT_NAMES, JOINT_NAMES
+
+
+@dataclass
+class ClockHold:
+    """The grasp clock (learning/grasp_clock.py) as the last ``len(open_value)`` numbers of
+    the normalized s: per hand its normalized value while open (-1), its rise per step and
+    its top (1). The state hold does not hold the clock with the observations: at run
+    time it runs from the policy's own commands whatever the observations do. Held
+    with them it would also tell the network which windows are held (a frozen clock),
+    and a network trained so pulled with a frozen clock and waited with a running one.
+    Where the finger commands are held too (the command hold), the clock is the one of
+    the held commands: it keeps rising from its value at the hold's onset where that
+    hand was closed there, and stays at its onset value (open) where it was not."""
+
+    open_value: torch.Tensor
+    step: torch.Tensor
+    top: torch.Tensor
+
+    @staticmethod
+    def For(grasp_clock: dict, state_normalizer: Normalizer) -> ClockHold:
+        count = len(grasp_clock["thresholds"])
+        mean = torch.as_tensor(state_normalizer.mean[-count:], dtype=torch.float32)
+        std = torch.as_tensor(state_normalizer.std[-count:], dtype=torch.float32)
+        rise = 2.0 * grasp_clock["period_s"] / grasp_clock["horizon_s"]
+        return ClockHold((-1.0 - mean) / std, rise / std, (1.0 - mean) / std)
+
+    def Held(self, recorded: torch.Tensor, onset: torch.Tensor, fingers_held: torch.Tensor) -> torch.Tensor:
+        """The clock inputs (count, L, k) of state-held windows: ``recorded`` (the
+        sequences' own clock), except in the windows ``fingers_held`` after their hold's
+        ``onset`` step (count,), where it is the held finger commands' clock."""
+        length = recorded.shape[1]
+        steps = torch.arange(length)
+        at_onset = torch.gather(recorded, 1, onset[:, None, None].expand(-1, 1, recorded.shape[2]))  # (count, 1, k)
+        closed = at_onset > self.open_value + 1e-4
+        since = (steps[None, :] - onset[:, None]).clamp(min=0)[:, :, None].float()
+        rising = torch.minimum(at_onset + since * self.step, self.top)
+        held = torch.where(closed, rising, at_onset)
+        after = fingers_held[:, None] & (steps[None, :] > onset[:, None])
+        return torch.where(after[:, :, None], held, recorded)
 
 
 @dataclass
@@ -82,6 +122,8 @@ class Sequences:
     # (K, T_max) float32: the loss weight of each step as a target (OnsetWeights); None:
     # every step weighs 1.
     target_weight: torch.Tensor | None = None
+    # The grasp clock's place in s and its normalized values (ClockHold); None: no clock.
+    clock: ClockHold | None = None
 
     def Batch(self, demo_index: torch.Tensor, start: int, stop: int) -> dict[str, torch.Tensor]:
         batch = {
@@ -368,6 +410,22 @@ def PadIdleEnd(
     )
 
 
+def GraspClockSetting(episodes: list[Episode], config: TrainConfig) -> dict | None:
+    """The grasp clock of a run (TrainConfig.grasp_clock_s; None when off): the closing
+    thresholds from the episodes' commands, their recording period and the horizon, as
+    GraspClock's keyword arguments (and Run.grasp_clock)."""
+    if config.grasp_clock_s <= 0:
+        return None
+    periods = [float(np.median(np.diff(e.time))) for e in episodes if len(e.time) >= 2]
+    if not periods:
+        raise ValueError("the grasp clock needs episodes of at least two steps")
+    return {
+        "thresholds": ClockThresholds([e.q_command for e in episodes]),
+        "period_s": float(np.median(periods)),
+        "horizon_s": float(config.grasp_clock_s),
+    }
+
+
 # The least range (rad) over an episode of a finger command that StopSteps' closed_only
 # counts as opening and closing.
 CLOSED_FINGER_RANGE_RAD = 0.1
@@ -591,6 +649,7 @@ def PBLSTMLoss(
     command_hold_dims: torch.Tensor | None = None,
     command_hold_at_stops: bool = False,
     onset_dims: torch.Tensor | None = None,
+    clock: ClockHold | None = None,
 ) -> tuple[torch.Tensor, dict]:
     """Next-step MSE over a window (lerobot-style ``forward(batch) -> (loss, info)``).
 
@@ -611,7 +670,8 @@ def PBLSTMLoss(
     state part of the loss (TrainConfig.state_loss_weight; 1: the MSE over all of s and
     u). ``onset_dims`` (OnsetDims): where the batch has target weights
     (``batch[TARGET_WEIGHT]``), the command dims they weigh, the state and the other
-    dims at weight 1 (None: the whole target). Returns (loss,
+    dims at weight 1 (None: the whole target). ``clock`` (ClockHold): the grasp clock at
+    the end of s, which the state hold does not hold with the observations. Returns (loss,
     {"hidden": (h, c) after the window's inputs, "state_loss", "command_loss"}).
     """
     state, command = batch[STATE], batch[COMMAND]
@@ -627,7 +687,9 @@ def PBLSTMLoss(
         onset = torch.randint(0, length, (count,), generator=generator)
         steps = torch.arange(length)
         source = torch.where(held[:, None] & (steps[None, :] > onset[:, None]), onset[:, None], steps[None, :])
+        recorded_s = inputs_s
         inputs_s = torch.gather(inputs_s, 1, source[:, :, None].expand_as(inputs_s))
+        fingers_held = torch.zeros(count, dtype=torch.bool)
         if command_hold > 0:
             both = held & (torch.rand(count, generator=generator) < command_hold)
             source_u = torch.where(both[:, None], source, steps[None, :])
@@ -642,6 +704,12 @@ def PBLSTMLoss(
                     onset_at_stop = torch.gather(batch[AT_STOP][:, :-1], 1, onset[:, None])[:, 0]
                     dims = dims | onset_at_stop[:, None, None]
                 inputs_u = torch.where(dims, held_u, inputs_u)
+            # Every choice of held joints holds the fingers (CommandHoldDims).
+            fingers_held = both
+        if clock is not None:
+            k = len(clock.open_value)
+            held_clock = clock.Held(recorded_s[:, :, -k:], onset, fingers_held)
+            inputs_s = torch.cat([inputs_s[:, :, :-k], held_clock], dim=2)
     if input_noise > 0:
         inputs_s = inputs_s + input_noise * torch.randn(inputs_s.shape, generator=generator)
         inputs_u = inputs_u + input_noise * torch.randn(inputs_u.shape, generator=generator)
@@ -766,6 +834,7 @@ def TrainPBLSTM(
                     command_hold_dims=hold_dims,
                     command_hold_at_stops=config.command_hold_joints in COMMAND_HOLD_AT_STOPS,
                     onset_dims=onset_dims,
+                    clock=sequences.clock,
                 )
                 optimizer.zero_grad()
                 loss.backward()
@@ -930,6 +999,13 @@ def Train(
             f"select_members {config.select_members} must be within [0, {max(1, config.ensemble)}] "
             "(0 keeps every network of the ensemble)"
         )
+    if not (config.grasp_clock_s >= 0 and math.isfinite(config.grasp_clock_s)):
+        raise ValueError(f"grasp_clock_s {config.grasp_clock_s} must be a finite number >= 0 (0: off)")
+    if config.grasp_clock_s > 0 and (config.free_run > 0 or config.free_run_start > 0):
+        raise ValueError(
+            "the grasp clock does not combine with free-run windows (they would read the recorded clock "
+            "beside the network's own commands): set grasp_clock_s 0 or free_run and free_run_start 0"
+        )
     supervised_dims = LayoutTargetDims(config.layout_latent_target)
     if supervised_dims > config.autoencoder.latent_dim:
         raise ValueError(
@@ -1020,9 +1096,16 @@ def _Train(
             layout_summary["grasp_offset_near_validation_rms_cm"] = NearRms(~in_training)
             layout_summary["grasp_offset_near_autoencoder_data_rms_cm"] = NearRms(~demo)
     states, commands = StatesAndCommands(episodes, latents, config)
+    inputs = InputCommands(episodes)
+    grasp_clock = GraspClockSetting(episodes, config)
+    if grasp_clock is not None:
+        # The clock of the input command u_t of each step (the executed one where it differs).
+        sources = inputs if inputs is not None else commands
+        states = [
+            np.concatenate([s, ClockSeries(u, **grasp_clock)], axis=1) for s, u in zip(states, sources, strict=True)
+        ]
     state_normalizer = Normalizer.Fit(np.concatenate(states), config.std_floor)
     command_normalizer = Normalizer.Fit(np.concatenate(commands), config.std_floor)
-    inputs = InputCommands(episodes)
     max_step = DemonstrationMaxStep(episodes) if config.limit_corrective_steps else None
     if inputs is not None and (max_step is not None or config.corrective_gain < 1.0):
         commands = [
@@ -1042,6 +1125,8 @@ def _Train(
     sequences = MakeSequences(
         padded_states, padded_commands, state_normalizer, command_normalizer, inputs, at_stop, target_weights
     )
+    if grasp_clock is not None:
+        sequences.clock = ClockHold.For(grasp_clock, state_normalizer)
     timings["encode_s"] = time.monotonic() - t
 
     selecting = 0 < config.select_members < max(1, config.ensemble)
@@ -1062,6 +1147,7 @@ def _Train(
         demos=names,
         styles=[e.metadata.style for e in episodes],
         extra_pblstms=[model for model, _ in members[1:]],
+        grasp_clock=grasp_clock,
     )
     selection = None
     if selecting:

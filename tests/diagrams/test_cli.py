@@ -199,6 +199,7 @@ def test_probe_and_train_options_give_clear_errors(tmp_path):
         ("--onset-weight", "-2", "--onset-weight -2.0 must be a finite number >= 0"),
         ("--onset-stops", "some", "--onset-stops 'some' is not one of all, grasp, body"),
         ("--onset-joints", "arms", "--onset-joints 'arms' is not one of all, body"),
+        ("--grasp-clock", "-1", "--grasp-clock -1.0 must be a finite number >= 0"),
     ):
         result = _Run("train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), option, value)
         assert result.returncode == 2, result
@@ -300,6 +301,10 @@ def test_train_takes_the_tasks_training_settings_from_the_demonstrations_scenari
         {"command_hold": 0.5, "ensemble": 8, "select_members": 4},
         [str(ensemble)],
     )
+    # And the grasp clock.
+    clock = tmp_path / "clock.scenario.yaml"
+    clock.write_text("name: clock\ntraining: {grasp_clock_s: 2.0}\n")
+    assert TaskTrainingSettings([Data("clock", [str(clock)])]) == ({"grasp_clock_s": 2.0}, [str(clock)])
 
 
 def test_train_residual_command_option_reaches_the_network(tmp_path):

@@ -132,6 +132,9 @@ def test_controller_opg_settings_are_checked():
         with pytest.raises(ScenarioError, match=r"ensemble"):
             LoadScenarioFromString(f"training: {{ensemble: {bad}}}")
     assert LoadScenarioFromString("training: {ensemble: 6, select_members: 4}").training.select_members == 4
+    assert LoadScenarioFromString("training: {grasp_clock_s: 2.0}").training.grasp_clock_s == 2.0
+    with pytest.raises(ScenarioError, match=r"training\.grasp_clock_s"):
+        LoadScenarioFromString("training: {grasp_clock_s: -1.0}")
     for bad in (
         "training: {select_members: 5}",
         "training: {ensemble: 6, select_members: 7}",
