@@ -55,4 +55,9 @@ teleop: {autonomy_duration_s: 27.0}
 # by up to 6 deg), 17 and 12 / 20 on seeds 0 and 1 ("The layout readout on unseen
 # layouts"). The onset weight (onset_weight: 5, every stop's onset)
 # removed the stall on seed 2 and put the close on a clock: 9 / 20 ("The onset weight").
-training: {command_hold: 1.0, command_hold_joints: hands, layout_latent_weight: 0.05}
+# The grasp clock (grasp_clock_s: 2 s; per hand the time since its finger command
+# closed, in s) gives the network an input that moves after the close, where the
+# caught tab changes nothing it sees: the stall after the grasp is gone; on the 45
+# demonstrations with the margin, closed loop over training seeds in docs/learning.md ("The grasp
+# clock"; without it 19, 18 and 16 / 20).
+training: {command_hold: 1.0, command_hold_joints: hands, layout_latent_weight: 0.05, grasp_clock_s: 2.0}

@@ -264,9 +264,9 @@ def test_train_takes_the_tasks_training_settings_from_the_demonstrations_scenari
     box = LoadScenario("box_lift").training.command_hold
     assert box == 0.5
     assert TaskTrainingSettings([Data("box", ["box_lift"])]) == ({"command_hold": box}, ["box_lift"])
-    # The cloth's scenario carries its whole recipe: the finger-only hold and the
-    # layout-supervised latent.
-    cloth = {"command_hold": 1.0, "command_hold_joints": "hands", "layout_latent_weight": 0.05}
+    # The cloth's scenario carries its whole recipe: the finger-only hold, the
+    # layout-supervised latent and the grasp clock.
+    cloth = {"command_hold": 1.0, "command_hold_joints": "hands", "layout_latent_weight": 0.05, "grasp_clock_s": 2.0}
     assert TaskTrainingSettings([Data("cloth", ["cloth"])]) == (cloth, ["cloth"])
     # A task without a training setting, demonstrations of tasks that disagree, or of a
     # scenario that no longer loads: no setting.
