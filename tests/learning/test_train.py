@@ -1106,3 +1106,61 @@ def test_train_with_autoencoder_data_trains_the_autoencoder_on_its_frames_and_th
     seen = ReconstructionLoss(LoadRun(tmp_path / "with").autoencoder, frames)
     unseen = ReconstructionLoss(LoadRun(tmp_path / "without").autoencoder, frames)
     assert seen < 0.5 * unseen, (seen, unseen)
+
+
+def test_the_state_hold_keeps_the_clock_running_where_the_fingers_were_closed_at_its_onset():
+    from wbil.learning.config import COMMAND, DEMO_INDEX, MASK, STATE
+    from wbil.learning.grasp_clock import ClockSeries
+    from wbil.learning.models import PBLSTM, Normalizer
+    from wbil.learning.train import ClockHold, CommandHoldDims, PBLSTMLoss
+    from wbil.models.jaxon import JOINT_NAMES, RIGHT_HAND_JOINT_NAMES
+
+    right = [JOINT_NAMES.index(name) for name in RIGHT_HAND_JOINT_NAMES]
+
+    period, horizon, length = 0.1, 1.0, 16
+    # Sequence 0 closes its right hand at step 2, sequence 1 at step 10; the left never does.
+    commands = [np.zeros((length, len(JOINT_NAMES)), np.float32) for _ in range(2)]
+    commands[0][2:, right] = 0.8
+    commands[1][10:, right] = 0.8
+    setting = {"thresholds": [0.4, float("inf")], "period_s": period, "horizon_s": horizon}
+    clocks = [ClockSeries(u, **setting) for u in commands]
+    rng = np.random.default_rng(0)
+    states = [np.concatenate([rng.normal(size=(length, 3)), c], axis=1).astype(np.float32) for c in clocks]
+    mean = np.array([0, 0, 0, -0.5, -1.0], np.float32)
+    std = np.array([1, 1, 1, 0.8, 0.01], np.float32)
+    normalizer = Normalizer(mean, std)
+    clock = ClockHold.For(setting, normalizer)
+    batch = {
+        STATE: torch.stack([torch.from_numpy(normalizer.Normalize(s)) for s in states]),
+        COMMAND: torch.from_numpy(np.stack(commands)),
+        MASK: torch.ones(2, length),
+        DEMO_INDEX: torch.arange(2),
+    }
+    config = PBLSTMConfig(input_widths=[8] * 4, lstm_hidden=8, output_widths=[8] * 3)
+    model = PBLSTM(PBLSTMConfig(**{**config.__dict__, "state_dim": 5, "command_dim": len(JOINT_NAMES), "num_demos": 2}))
+    hands = CommandHoldDims("hands", len(JOINT_NAMES))
+    onsets_seen = set()
+    for seed in range(40):
+        recorder = _InputRecorder(model)
+        generator = torch.Generator().manual_seed(seed)
+        kwargs = {"state_hold": 1.0, "generator": generator, "command_hold_dims": hands, "clock": clock}
+        PBLSTMLoss(recorder, batch, command_hold=1.0, **kwargs)
+        ((held_s, held_u),) = recorder.calls
+        recorded = batch[STATE][:, :-1]
+        for k in range(2):
+            # The observations hold from the onset on; find it from them.
+            same = [torch.equal(held_s[k, t, :3], recorded[k, t, :3]) for t in range(length - 1)]
+            onset = same.index(False) - 1 if False in same else length - 2
+            onsets_seen.add((k, onset > 10 - 1))
+            # Expected: the clock of the held finger commands, stepped from the start.
+            held_commands = held_u[k].numpy()
+            expected = ClockSeries(held_commands, **setting)
+            np.testing.assert_allclose(
+                normalizer.Denormalize(held_s[k].numpy())[:, 3:], expected, atol=1e-4, err_msg=f"seed {seed} k {k}"
+            )
+        # Without the command hold the clock is the recorded one: it runs on.
+        recorder.calls.clear()
+        kwargs["generator"] = torch.Generator().manual_seed(seed)
+        PBLSTMLoss(recorder, batch, command_hold=0.0, **kwargs)
+        assert torch.allclose(recorder.calls[0][0][:, :, 3:], batch[STATE][:, :-1, 3:])
+    assert len(onsets_seen) == 4, "onsets before and after the second sequence's close"
