@@ -54,6 +54,6 @@ teleop: {autonomy_duration_s: 27.0}
 # The grasp clock (grasp_clock_s: 2 s; per hand the time since its finger command
 # closed, in s) gives the network an input that moves after the close, where the
 # caught tab changes nothing it sees: the stall after the grasp is gone. On the 45
-# demonstrations with the margin training seeds 0 and 1 did 20 and 19 / 20 (without it
-# 19 and 18; "The grasp clock").
+# demonstrations with the margin training seeds 0, 1 and 2 did 20, 19 and 18 / 20,
+# 57 / 60 (without it 19, 18 and 16; "The grasp clock").
 training: {command_hold: 1.0, command_hold_joints: hands, layout_latent_weight: 0.05, grasp_clock_s: 2.0}
